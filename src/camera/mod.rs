@@ -1,0 +1,1 @@
+//! Weak-perspective camera (stub).

@@ -1,0 +1,24 @@
+//! fauna — learning 3D deformation of animals from 2D images.
+//!
+//! An implementation of Kanazawa, Kovalsky, Basri & Jacobs, "Learning 3D
+//! Deformation of Animals from 2D Images" (Eurographics 2016). The modules
+//! follow the paper:
+//!
+//! - [`mesh`]: the template surface **S** (§3): I/O, validation, geometry queries;
+//! - [`tet`]: the auxiliary tetrahedral mesh **M** = (V, T), the linear MLS
+//!   embedding x = Vα (§3.1) and the deformation gradients A_j(U) with the
+//!   ARAP energy (eqn:ARAP);
+//! - [`synth`]: a procedural quadruped with a hidden skeleton, posed ground
+//!   truth and synthetic annotated views, for tests and the demo;
+//! - [`annotations`]: the `annotations.json` click format;
+//! - [`camera`]: the weak-perspective camera (eqn:camera);
+//! - [`prepare`]: template → normalised surface, tet mesh, embedding, report.
+//!
+//! Nothing here knows about HTTP or SQL.
+
+pub mod annotations;
+pub mod camera;
+pub mod mesh;
+pub mod prepare;
+pub mod synth;
+pub mod tet;

@@ -1,0 +1,1 @@
+//! tet mesh (stub).
