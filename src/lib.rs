@@ -18,7 +18,9 @@
 
 pub mod annotations;
 pub mod camera;
+pub mod fsutil;
 pub mod mesh;
 pub mod prepare;
+pub mod spatial;
 pub mod synth;
 pub mod tet;

@@ -1,1 +1,209 @@
-//! prepare (stub).
+//! Template preparation (§3.1): normalise the surface, build (or take) the
+//! auxiliary tet mesh, embed the surface by MLS, and check the result.
+
+use crate::mesh::{Normalization, SurfaceMesh, Vec3};
+use crate::spatial::PointGrid;
+use crate::tet::deform::{DeformError, DeformationGradient};
+use crate::tet::embed::{mls_embedding, EmbedError, Embedding};
+use crate::tet::TetMesh;
+use nalgebra::Matrix3;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use thiserror::Error;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PrepareParams {
+    pub target_tets: usize,
+    pub seed: u64,
+}
+
+impl Default for PrepareParams {
+    fn default() -> Self {
+        PrepareParams {
+            target_tets: 1500,
+            seed: 1,
+        }
+    }
+}
+
+#[derive(Debug, Error)]
+pub enum PrepareError {
+    #[error("the template has no extent (all vertices coincide)")]
+    Flat,
+    #[cfg(feature = "tetgen")]
+    #[error("tet meshing failed: {0}")]
+    Build(#[from] crate::tet::build::BuildError),
+    #[error(
+        "no tet mesh given and fauna was built without the `tetgen` feature: pass --tets FILE"
+    )]
+    NoMesher,
+    #[error("the tet mesh's surface embedding failed: {0}")]
+    Embed(#[from] EmbedError),
+    #[error("the tet mesh is unusable: {0}")]
+    Deform(#[from] DeformError),
+    #[error("writing {path}: {message}")]
+    Write { path: PathBuf, message: String },
+}
+
+/// A template ready for fitting, everything in template units.
+#[derive(Debug, Clone)]
+pub struct PreparedTemplate {
+    pub surface: SurfaceMesh,
+    /// Template units → unit-diagonal units used by the solvers.
+    pub normalization: Normalization,
+    pub tets: TetMesh,
+    pub embedding: Embedding,
+    pub report: PrepareReport,
+}
+
+/// `report.json` of `fauna prepare`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PrepareReport {
+    pub surface_vertices: usize,
+    pub surface_faces: usize,
+    pub tet_vertices: usize,
+    pub tets: usize,
+    pub target_tets: usize,
+    /// Face-connected components of the tet mesh.
+    pub tet_components: usize,
+    /// Smallest tet volume, template units.
+    pub min_tet_volume: f64,
+    /// Worst σmax(D_j)/σmin(D_j) over the tets (regular tet: 2).
+    pub max_rest_condition: f64,
+    /// Largest distance from a surface vertex to its nearest tet vertex, in
+    /// units of the template's bounding-box diagonal (a missing leg shows here).
+    pub max_surface_to_tet_distance: f64,
+    /// Max relative error of x = Vα when the tets are deformed by an affine map.
+    pub embedding_affine_error: f64,
+    /// Mean number of tet vertices per surface vertex's MLS row.
+    pub embedding_mean_support: f64,
+    /// Meshing details (absent when the tet mesh was given).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mesher: Option<serde_json::Value>,
+    pub warnings: Vec<String>,
+    pub seconds: f64,
+}
+
+/// Prepares `surface`; `tets` (template units) replaces the built mesh when given.
+pub fn prepare(
+    surface: &SurfaceMesh,
+    tets: Option<TetMesh>,
+    params: &PrepareParams,
+    warnings: Vec<String>,
+) -> Result<PreparedTemplate, PrepareError> {
+    let start = Instant::now();
+    let normalization = surface
+        .bounding_box()
+        .and_then(|b| Normalization::of_box(&b))
+        .ok_or(PrepareError::Flat)?;
+    let unit_surface = surface.map_positions(|p| normalization.apply(p));
+    let (unit_tets, mesher) = match tets {
+        Some(t) => (
+            TetMesh {
+                vertices: t.vertices.iter().map(|p| normalization.apply(p)).collect(),
+                tets: t.tets,
+            },
+            None,
+        ),
+        None => build(&unit_surface, params)?,
+    };
+    DeformationGradient::new(&unit_tets)?;
+    let embedding = mls_embedding(&unit_surface, &unit_tets)?;
+    let probe = Matrix3::new(1.3, 0.2, -0.4, -0.1, 0.7, 0.3, 0.5, -0.2, 1.1);
+    let embedding_affine_error = embedding.affine_reproduction_error(
+        &unit_surface,
+        &unit_tets,
+        &probe,
+        &Vec3::new(0.3, -0.7, 0.2),
+    );
+    let grid = PointGrid::from_points(&unit_tets.vertices, 0.05);
+    let max_surface_to_tet_distance = unit_surface
+        .positions
+        .iter()
+        .filter_map(|p| grid.nearest(p).map(|k| (unit_tets.vertices[k] - p).norm()))
+        .fold(0.0, f64::max);
+    let m = unit_tets.tets.len();
+    let volume_scale = normalization.scale.powi(-3);
+    let report = PrepareReport {
+        surface_vertices: surface.positions.len(),
+        surface_faces: surface.faces.len(),
+        tet_vertices: unit_tets.vertices.len(),
+        tets: m,
+        target_tets: params.target_tets,
+        tet_components: unit_tets.face_components().1,
+        min_tet_volume: (0..m)
+            .map(|j| unit_tets.volume(j))
+            .fold(f64::INFINITY, f64::min)
+            * volume_scale,
+        max_rest_condition: (0..m).map(|j| unit_tets.condition(j)).fold(0.0, f64::max),
+        max_surface_to_tet_distance,
+        embedding_affine_error,
+        embedding_mean_support: embedding.rows.iter().map(Vec::len).sum::<usize>() as f64
+            / embedding.rows.len().max(1) as f64,
+        mesher,
+        warnings,
+        seconds: start.elapsed().as_secs_f64(),
+    };
+    let tets = TetMesh {
+        vertices: unit_tets
+            .vertices
+            .iter()
+            .map(|p| normalization.invert(p))
+            .collect(),
+        tets: unit_tets.tets,
+    };
+    Ok(PreparedTemplate {
+        surface: surface.clone(),
+        normalization,
+        tets,
+        embedding,
+        report,
+    })
+}
+
+#[cfg(feature = "tetgen")]
+fn build(
+    unit_surface: &SurfaceMesh,
+    params: &PrepareParams,
+) -> Result<(TetMesh, Option<serde_json::Value>), PrepareError> {
+    use crate::tet::build::{build_tet_mesh, TetParams};
+    let (mesh, report) = build_tet_mesh(
+        unit_surface,
+        &TetParams {
+            target_tets: params.target_tets,
+            seed: params.seed,
+        },
+    )?;
+    Ok((mesh, serde_json::to_value(report).ok()))
+}
+
+#[cfg(not(feature = "tetgen"))]
+fn build(
+    _: &SurfaceMesh,
+    _: &PrepareParams,
+) -> Result<(TetMesh, Option<serde_json::Value>), PrepareError> {
+    Err(PrepareError::NoMesher)
+}
+
+impl PreparedTemplate {
+    /// Writes `tetmesh.json`, `embedding.json` and `report.json` into `dir`.
+    pub fn write(&self, dir: &Path) -> Result<Vec<PathBuf>, PrepareError> {
+        let files = [
+            ("tetmesh.json", serde_json::to_string(&self.tets)),
+            ("embedding.json", serde_json::to_string(&self.embedding)),
+            ("report.json", serde_json::to_string_pretty(&self.report)),
+        ];
+        let mut written = Vec::new();
+        for (name, json) in files {
+            let path = dir.join(name);
+            let fail = |message: String| PrepareError::Write {
+                path: path.clone(),
+                message,
+            };
+            let json = json.map_err(|e| fail(e.to_string()))?;
+            crate::fsutil::write_atomic(&path, json.as_bytes()).map_err(|e| fail(e.to_string()))?;
+            written.push(path);
+        }
+        Ok(written)
+    }
+}

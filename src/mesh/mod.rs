@@ -30,10 +30,16 @@ impl Aabb {
     pub fn of_points<'a>(points: impl IntoIterator<Item = &'a Vec3>) -> Option<Aabb> {
         let mut it = points.into_iter();
         let first = *it.next()?;
-        Some(it.fold(Aabb { min: first, max: first }, |b, p| Aabb {
-            min: b.min.inf(p),
-            max: b.max.sup(p),
-        }))
+        Some(it.fold(
+            Aabb {
+                min: first,
+                max: first,
+            },
+            |b, p| Aabb {
+                min: b.min.inf(p),
+                max: b.max.sup(p),
+            },
+        ))
     }
 
     pub fn diagonal(&self) -> f64 {
@@ -142,6 +148,40 @@ impl Normalization {
 
     pub fn invert(&self, x: &Vec3) -> Vec3 {
         x / self.scale + self.center
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod test_shapes {
+    use super::{SurfaceMesh, Vec3};
+    use std::f64::consts::PI;
+
+    /// A UV sphere of radius `r` centred at `c`, outward oriented.
+    pub fn uv_sphere(c: Vec3, r: f64, rings: usize, segments: usize) -> SurfaceMesh {
+        let mut positions = vec![c + Vec3::new(0.0, 0.0, r)];
+        for i in 1..rings {
+            let th = PI * i as f64 / rings as f64;
+            for j in 0..segments {
+                let ph = 2.0 * PI * j as f64 / segments as f64;
+                positions
+                    .push(c + r * Vec3::new(th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()));
+            }
+        }
+        positions.push(c - Vec3::new(0.0, 0.0, r));
+        let ring = |i: usize, j: usize| (1 + (i - 1) * segments + j % segments) as u32;
+        let south = (positions.len() - 1) as u32;
+        let mut faces = Vec::new();
+        for j in 0..segments {
+            faces.push([0, ring(1, j), ring(1, j + 1)]);
+            faces.push([south, ring(rings - 1, j + 1), ring(rings - 1, j)]);
+        }
+        for i in 1..rings - 1 {
+            for j in 0..segments {
+                faces.push([ring(i, j), ring(i + 1, j), ring(i + 1, j + 1)]);
+                faces.push([ring(i, j), ring(i + 1, j + 1), ring(i, j + 1)]);
+            }
+        }
+        SurfaceMesh::new(positions, faces)
     }
 }
 

@@ -87,7 +87,11 @@ pub fn face_components(mesh: &SurfaceMesh) -> (Vec<usize>, usize) {
     }
     let mut order: Vec<(usize, usize)> = sizes.into_iter().collect();
     order.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
-    let label: HashMap<usize, usize> = order.iter().enumerate().map(|(i, &(r, _))| (r, i)).collect();
+    let label: HashMap<usize, usize> = order
+        .iter()
+        .enumerate()
+        .map(|(i, &(r, _))| (r, i))
+        .collect();
     (roots.iter().map(|r| label[r]).collect(), order.len())
 }
 

@@ -1,1 +1,211 @@
-//! tet mesh (stub).
+//! The auxiliary tetrahedral mesh **M** = (V, T) of §3.1, its construction
+//! inside a template surface, the linear MLS embedding of the surface, and the
+//! per-tet deformation gradients A_j(U) with the ARAP energy.
+
+#[cfg(feature = "tetgen")]
+pub mod build;
+pub mod deform;
+pub mod embed;
+pub mod io;
+
+use crate::mesh::Vec3;
+use nalgebra::Matrix3;
+use std::collections::HashMap;
+
+/// A tetrahedral mesh: vertices and positively oriented tets.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TetMesh {
+    pub vertices: Vec<Vec3>,
+    pub tets: Vec<[u32; 4]>,
+}
+
+impl TetMesh {
+    /// The rest-shape edge matrix D_j = [v₁−v₄, v₂−v₄, v₃−v₄] (DESIGN.md §3.1).
+    pub fn edge_matrix(&self, j: usize) -> Matrix3<f64> {
+        let [a, b, c, d] = self.tets[j].map(|v| self.vertices[v as usize]);
+        Matrix3::from_columns(&[a - d, b - d, c - d])
+    }
+
+    /// Signed volume det(D_j)/6 of tet `j`.
+    pub fn volume(&self, j: usize) -> f64 {
+        self.edge_matrix(j).determinant() / 6.0
+    }
+
+    /// Condition number σmax/σmin of D_j (∞ for a flat tet). A regular tet has
+    /// condition 2 in this measure.
+    pub fn condition(&self, j: usize) -> f64 {
+        let s = self.edge_matrix(j).singular_values();
+        let (max, min) = (s.max(), s.min());
+        if min > 0.0 {
+            max / min
+        } else {
+            f64::INFINITY
+        }
+    }
+
+    /// Swaps two vertices of every negatively oriented tet.
+    pub fn orient_positive(&mut self) {
+        for j in 0..self.tets.len() {
+            if self.volume(j) < 0.0 {
+                self.tets[j].swap(0, 1);
+            }
+        }
+    }
+
+    /// Components of tets connected through shared triangular faces; returns
+    /// every tet's label (0 = largest component) and the number of components.
+    pub fn face_components(&self) -> (Vec<usize>, usize) {
+        let mut parent: Vec<usize> = (0..self.tets.len()).collect();
+        fn find(parent: &mut [usize], mut x: usize) -> usize {
+            while parent[x] != x {
+                parent[x] = parent[parent[x]];
+                x = parent[x];
+            }
+            x
+        }
+        let mut first_owner: HashMap<[u32; 3], usize> = HashMap::new();
+        for (j, _) in self.tets.iter().enumerate() {
+            for face in self.faces_of(j) {
+                match first_owner.get(&face) {
+                    Some(&other) => {
+                        let (a, b) = (find(&mut parent, j), find(&mut parent, other));
+                        parent[a] = b;
+                    }
+                    None => {
+                        first_owner.insert(face, j);
+                    }
+                }
+            }
+        }
+        let roots: Vec<usize> = (0..self.tets.len()).map(|j| find(&mut parent, j)).collect();
+        let mut sizes: HashMap<usize, usize> = HashMap::new();
+        for &r in &roots {
+            *sizes.entry(r).or_default() += 1;
+        }
+        let mut order: Vec<(usize, usize)> = sizes.into_iter().collect();
+        order.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+        let label: HashMap<usize, usize> = order
+            .iter()
+            .enumerate()
+            .map(|(i, &(r, _))| (r, i))
+            .collect();
+        (roots.iter().map(|r| label[r]).collect(), order.len())
+    }
+
+    /// The four faces of tet `j` as sorted vertex triples (for adjacency).
+    pub fn faces_of(&self, j: usize) -> [[u32; 3]; 4] {
+        let [a, b, c, d] = self.tets[j];
+        [[a, b, c], [a, b, d], [a, c, d], [b, c, d]].map(|mut f| {
+            f.sort_unstable();
+            f
+        })
+    }
+
+    /// Keeps only the listed tets and the vertices they use (renumbered in
+    /// their original order).
+    pub fn retain_tets(&mut self, keep: impl Fn(usize) -> bool) {
+        let tets: Vec<[u32; 4]> = (0..self.tets.len())
+            .filter(|&j| keep(j))
+            .map(|j| self.tets[j])
+            .collect();
+        let mut new_index = vec![u32::MAX; self.vertices.len()];
+        for t in &tets {
+            for &v in t {
+                new_index[v as usize] = 0;
+            }
+        }
+        let mut vertices = Vec::new();
+        for (i, slot) in new_index.iter_mut().enumerate() {
+            if *slot == 0 {
+                *slot = vertices.len() as u32;
+                vertices.push(self.vertices[i]);
+            }
+        }
+        self.tets = tets
+            .into_iter()
+            .map(|t| t.map(|v| new_index[v as usize]))
+            .collect();
+        self.vertices = vertices;
+    }
+
+    /// Whether `p` lies in (or on) some tet.
+    pub fn contains(&self, p: &Vec3) -> bool {
+        (0..self.tets.len()).any(|j| {
+            let [.., d] = self.tets[j].map(|v| self.vertices[v as usize]);
+            match self.edge_matrix(j).try_inverse() {
+                Some(inv) => {
+                    let b = inv * (p - d);
+                    let tol = -1e-12;
+                    b.x >= tol && b.y >= tol && b.z >= tol && b.x + b.y + b.z <= 1.0 - tol
+                }
+                None => false,
+            }
+        })
+    }
+
+    /// Every undirected edge once.
+    pub fn edges(&self) -> Vec<[u32; 2]> {
+        let mut edges: Vec<[u32; 2]> = self
+            .tets
+            .iter()
+            .flat_map(|t| {
+                [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
+                    .map(|(a, b)| [t[a].min(t[b]), t[a].max(t[b])])
+            })
+            .collect();
+        edges.sort_unstable();
+        edges.dedup();
+        edges
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// A unit cube split into six positively oriented tets around its diagonal.
+    pub(crate) fn cube() -> TetMesh {
+        let vertices = (0..8)
+            .map(|i| Vec3::new((i & 1) as f64, ((i >> 1) & 1) as f64, ((i >> 2) & 1) as f64))
+            .collect();
+        let paths = [[1, 3], [1, 5], [2, 3], [2, 6], [4, 5], [4, 6]];
+        let mut m = TetMesh {
+            vertices,
+            tets: paths.iter().map(|&[a, b]| [0, a, b, 7]).collect(),
+        };
+        m.orient_positive();
+        m
+    }
+
+    #[test]
+    fn cube_tets_fill_the_cube_with_positive_volume() {
+        let m = cube();
+        let total: f64 = (0..m.tets.len()).map(|j| m.volume(j)).sum();
+        assert!((total - 1.0).abs() < 1e-14);
+        assert!((0..m.tets.len()).all(|j| m.volume(j) > 0.0));
+        assert_eq!(m.face_components().1, 1);
+        assert_eq!(m.edges().len(), 19);
+        assert!(m.contains(&Vec3::new(0.3, 0.6, 0.2)));
+        assert!(!m.contains(&Vec3::new(1.3, 0.6, 0.2)));
+    }
+
+    #[test]
+    fn regular_tet_has_condition_two_and_retain_renumbers() {
+        let s = 1.0 / 2f64.sqrt();
+        let mut m = TetMesh {
+            vertices: vec![
+                Vec3::new(9.0, 9.0, 9.0),
+                Vec3::new(1.0, 0.0, -s),
+                Vec3::new(-1.0, 0.0, -s),
+                Vec3::new(0.0, 1.0, s),
+                Vec3::new(0.0, -1.0, s),
+            ],
+            tets: vec![[1, 2, 3, 4]],
+        };
+        m.orient_positive();
+        assert!((m.condition(0) - 2.0).abs() < 1e-12);
+        m.retain_tets(|_| true);
+        assert_eq!(m.vertices.len(), 4);
+        assert!(m.tets[0].iter().all(|&v| v < 4));
+    }
+}
