@@ -1,1 +1,7 @@
-fn main() {}
+//! The `fauna` command line.
+
+mod cli;
+
+fn main() -> std::process::ExitCode {
+    cli::run()
+}

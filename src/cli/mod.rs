@@ -1,0 +1,215 @@
+//! `fauna` subcommands. Exit codes: 0 success, 1 failure, 2 usage error.
+
+mod bench;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use fauna::mesh::io::{read_mesh, ReadOptions};
+use fauna::prepare::{prepare, PrepareParams, PreparedTemplate};
+use fauna::synth::{generate, write_dataset, SynthParams};
+use fauna::tet::io::read_tet_mesh;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// Learn how an animal deforms from a handful of user-clicked photos
+/// (Kanazawa et al., Eurographics 2016).
+#[derive(Debug, Parser)]
+#[command(name = "fauna", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Generate the synthetic quadruped: template, posed ground truth, joints,
+    /// annotated views and their true cameras.
+    Synth(SynthArgs),
+    /// Build the tet mesh and MLS embedding of a template (OBJ, OFF, PLY, glTF).
+    Prepare(PrepareArgs),
+    /// Run the main job on the built-in synthetic animal: `synth`, then `prepare`.
+    Demo(DemoArgs),
+    /// Measure fauna's stages and print the figures.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+}
+
+#[derive(Debug, Args)]
+struct SynthArgs {
+    /// Output directory (created if absent).
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    params: SynthOptions,
+}
+
+#[derive(Debug, Args)]
+struct SynthOptions {
+    /// Random seed: the same seed gives the same dataset.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Number of annotated images.
+    #[arg(long, default_value_t = 8)]
+    images: usize,
+    /// Clicks per image (at least 6).
+    #[arg(long, default_value_t = 30)]
+    clicks: usize,
+    /// Standard deviation of Gaussian pixel noise added to the clicks.
+    #[arg(long, default_value_t = 0.0)]
+    noise_px: f64,
+    /// Images showing the same pose from different views.
+    #[arg(long, default_value_t = 1)]
+    views_per_pose: usize,
+}
+
+impl SynthOptions {
+    fn params(&self) -> SynthParams {
+        SynthParams {
+            seed: self.seed,
+            images: self.images,
+            clicks: self.clicks,
+            noise_px: self.noise_px,
+            views_per_pose: self.views_per_pose,
+        }
+    }
+}
+
+#[derive(Debug, Args)]
+struct PrepareArgs {
+    /// Template surface mesh (.obj, .off, .ply, .gltf, .glb).
+    #[arg(long)]
+    template: PathBuf,
+    /// Output directory (created if absent).
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    options: PrepareOptions,
+}
+
+#[derive(Debug, Args)]
+struct PrepareOptions {
+    /// Approximate number of tets to build.
+    #[arg(long, default_value_t = 1500, value_parser = clap::value_parser!(u64).range(50..=200_000))]
+    target_tets: u64,
+    /// Use this tet mesh instead of building one (TetGen .node/.ele or JSON {vertices, tets}).
+    #[arg(long)]
+    tets: Option<PathBuf>,
+    /// Seed of the tet mesher's sliver jitter.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Refuse mesh files larger than this many MiB.
+    #[arg(long, default_value_t = 256)]
+    max_file_mb: u64,
+    /// Keep only the largest connected component of the template (renumbers vertices).
+    #[arg(long)]
+    keep_largest_component: bool,
+}
+
+#[derive(Debug, Args)]
+struct DemoArgs {
+    /// Output directory.
+    #[arg(long, default_value = "fauna-demo")]
+    out: PathBuf,
+    #[command(flatten)]
+    params: SynthOptions,
+    /// Approximate number of tets.
+    #[arg(long, default_value_t = 1500)]
+    target_tets: usize,
+}
+
+pub fn run() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::SUCCESS
+            };
+        }
+    };
+    let result = match cli.command {
+        Command::Synth(args) => synth(&args.out, &args.params).map(|_| ()),
+        Command::Prepare(args) => run_prepare(&args.template, &args.out, &args.options).map(|_| ()),
+        Command::Demo(args) => demo(&args),
+        Command::Bench(command) => bench::run(command),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn create_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("cannot create output directory {}", dir.display()))
+}
+
+fn synth(out: &Path, options: &SynthOptions) -> Result<Vec<PathBuf>> {
+    create_dir(out)?;
+    let data = generate(&options.params())?;
+    let files = write_dataset(out, &data)?;
+    println!("synth: wrote {} files to {}", files.len(), out.display());
+    Ok(files)
+}
+
+fn run_prepare(template: &Path, out: &Path, options: &PrepareOptions) -> Result<PreparedTemplate> {
+    let read_options = ReadOptions {
+        max_bytes: options.max_file_mb.saturating_mul(1 << 20),
+        keep_largest_component: options.keep_largest_component,
+    };
+    let loaded = read_mesh(template, &read_options)?;
+    let warnings: Vec<String> = loaded
+        .warnings
+        .iter()
+        .map(|w| format!("{}: {w}", template.display()))
+        .collect();
+    for w in &warnings {
+        eprintln!("warning: {w}");
+    }
+    let tets = options.tets.as_deref().map(read_tet_mesh).transpose()?;
+    let params = PrepareParams {
+        target_tets: options.target_tets as usize,
+        seed: options.seed,
+    };
+    let prepared = prepare(&loaded.mesh, tets, &params, warnings)
+        .with_context(|| format!("preparing {}", template.display()))?;
+    create_dir(out)?;
+    let files = prepared.write(out)?;
+    let r = &prepared.report;
+    println!(
+        "prepare: {} surface vertices -> {} tets on {} vertices ({} component), worst rest condition {:.1}, affine error {:.1e}, {:.2} s",
+        r.surface_vertices, r.tets, r.tet_vertices, r.tet_components, r.max_rest_condition, r.embedding_affine_error, r.seconds
+    );
+    for f in files {
+        println!("  {}", f.display());
+    }
+    Ok(prepared)
+}
+
+fn demo(args: &DemoArgs) -> Result<()> {
+    let synth_dir = args.out.join("synth");
+    synth(&synth_dir, &args.params)?;
+    let options = PrepareOptions {
+        target_tets: args.target_tets as u64,
+        tets: None,
+        seed: args.params.seed,
+        max_file_mb: 256,
+        keep_largest_component: false,
+    };
+    run_prepare(
+        &synth_dir.join("template.obj"),
+        &args.out.join("prepared"),
+        &options,
+    )?;
+    println!(
+        "demo: synthetic animal in {}, prepared template in {}",
+        synth_dir.display(),
+        args.out.join("prepared").display()
+    );
+    Ok(())
+}

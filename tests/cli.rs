@@ -1,0 +1,101 @@
+//! The `fauna` binary: exit codes, error messages and the files it writes.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn fauna(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_fauna")).args(args).output().expect("fauna runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap()
+}
+
+#[test]
+fn usage_errors_exit_2_and_help_exits_0() {
+    assert_eq!(fauna(&["--help"]).status.code(), Some(0));
+    assert_eq!(fauna(&["prepare", "--help"]).status.code(), Some(0));
+    assert_eq!(fauna(&["no-such-verb"]).status.code(), Some(2));
+    let missing = fauna(&["prepare", "--out", "x"]);
+    assert_eq!(missing.status.code(), Some(2));
+    assert!(stderr(&missing).contains("--template"));
+    assert_eq!(fauna(&["synth", "--out", "x", "--images", "many"]).status.code(), Some(2));
+}
+
+#[test]
+fn bad_inputs_exit_1_with_a_message_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let absent = dir.path().join("absent.obj");
+    let o = fauna(&["prepare", "--template", absent.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("absent.obj"), "{}", stderr(&o));
+
+    let nan = dir.path().join("nan.obj");
+    std::fs::write(&nan, "v 0 0 0\nv 1 0 0\nv 0 nan 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n").unwrap();
+    let o = fauna(&["prepare", "--template", nan.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("nan.obj") && stderr(&o).contains("vertex"), "{}", stderr(&o));
+    assert!(!out.exists(), "nothing is written for a bad template");
+}
+
+#[test]
+fn demo_writes_the_dataset_and_the_prepared_template_then_prepare_accepts_its_tets() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let o = fauna(&["demo", "--out", out.to_str().unwrap(), "--images", "4"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("tetmesh.json"), "demo says where it wrote what: {stdout}");
+
+    let synth = out.join("synth");
+    for f in ["template.obj", "template.glb", "joints.json", "annotations.json", "gt_map.json", "cameras_gt.json"] {
+        assert!(synth.join(f).is_file(), "{f} missing");
+    }
+    let annotations = json(&synth.join("annotations.json"));
+    assert_eq!(annotations["images"].as_array().unwrap().len(), 4);
+    let gt_map = json(&synth.join("gt_map.json"));
+    for pose in gt_map.as_object().unwrap().values() {
+        assert!(synth.join("gt").join(format!("{}.obj", pose.as_str().unwrap())).is_file());
+    }
+
+    let prepared = out.join("prepared");
+    let report = json(&prepared.join("report.json"));
+    for key in [
+        "surface_vertices",
+        "surface_faces",
+        "tet_vertices",
+        "tets",
+        "tet_components",
+        "min_tet_volume",
+        "max_rest_condition",
+        "embedding_affine_error",
+        "seconds",
+    ] {
+        assert!(report.get(key).is_some(), "report.json lacks {key}");
+    }
+    assert_eq!(report["tet_components"], 1);
+    let tetmesh = json(&prepared.join("tetmesh.json"));
+    assert_eq!(tetmesh["tets"].as_array().unwrap().len() as u64, report["tets"].as_u64().unwrap());
+    let embedding = json(&prepared.join("embedding.json"));
+    assert_eq!(embedding["rows"].as_array().unwrap().len() as u64, report["surface_vertices"].as_u64().unwrap());
+
+    // The written tet mesh can be given back with --tets.
+    let again = dir.path().join("again");
+    let o = fauna(&[
+        "prepare",
+        "--template",
+        synth.join("template.obj").to_str().unwrap(),
+        "--tets",
+        prepared.join("tetmesh.json").to_str().unwrap(),
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(json(&again.join("report.json"))["tets"], report["tets"]);
+}
