@@ -1,5 +1,9 @@
 //! Reading and writing surface meshes. (Stub: the I/O helper fills this in.)
 
+mod error;
+
+pub use error::{MeshError, MeshErrorKind};
+
 use super::SurfaceMesh;
 use std::path::Path;
 
