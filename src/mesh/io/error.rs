@@ -90,3 +90,21 @@ impl MeshError {
         MeshError::new(file, self.kind)
     }
 }
+
+impl MeshErrorKind {
+    /// A parse error without a line number.
+    pub(crate) fn malformed(message: impl Into<String>) -> MeshErrorKind {
+        MeshErrorKind::Parse {
+            line: None,
+            message: message.into(),
+        }
+    }
+
+    /// A parse error at 1-based `line`.
+    pub(crate) fn at_line(line: usize, message: impl Into<String>) -> MeshErrorKind {
+        MeshErrorKind::Parse {
+            line: Some(line),
+            message: message.into(),
+        }
+    }
+}
