@@ -4,20 +4,22 @@
 //! embedded data-URI buffers, and `.glb`), fan polygons into triangles and
 //! [`validate`] the result. Vertex ids keep their meaning: for OBJ, OFF and PLY
 //! vertex `i` is the file's `i`-th vertex; glTF seams are welded (see
-//! [`LoadedMesh::source_to_vertex`]).
+//! [`LoadedMesh::source_to_vertex`]). Writers produce OBJ and GLB, atomically.
 
 mod error;
+mod glb_writer;
 mod gltf;
 mod obj;
 mod off;
 mod ply;
 
 pub use error::{MeshError, MeshErrorKind};
+pub use glb_writer::{glb_bytes, write_glb, GlbExtras};
 
-use super::validate::{validate, MeshWarning};
+use super::validate::{check_structure, validate, MeshWarning};
 use super::{topology, SurfaceMesh};
-use std::fmt;
-use std::io::Read;
+use std::fmt::{self, Write as _};
+use std::io::{Read, Write};
 use std::path::Path;
 use std::str::FromStr;
 
@@ -281,19 +283,42 @@ fn fan(corners: &[u32], faces: &mut Vec<[u32; 3]>) {
     faces.extend(corners.windows(2).skip(1).map(|w| [corners[0], w[0], w[1]]));
 }
 
-/// Per-vertex extras written to a `.glb`.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct GlbExtras<'a> {
-    /// `COLOR_0`, linear float RGB per vertex.
-    pub colors: Option<&'a [[f32; 3]]>,
-    /// `_STIFFNESS`, one float per vertex.
-    pub stiffness: Option<&'a [f32]>,
+/// The mesh as OBJ text: `v x y z` with shortest round-trip f64 formatting,
+/// then `f a b c` with 1-based indices.
+pub fn obj_string(mesh: &SurfaceMesh) -> String {
+    let mut s = String::with_capacity(32 * mesh.positions.len() + 24 * mesh.faces.len());
+    s.push_str("# fauna\n");
+    for p in &mesh.positions {
+        let _ = writeln!(s, "v {} {} {}", p.x, p.y, p.z);
+    }
+    for [a, b, c] in &mesh.faces {
+        let _ = writeln!(s, "f {} {} {}", a + 1, b + 1, c + 1);
+    }
+    s
 }
 
-pub fn write_obj(_path: &Path, _mesh: &SurfaceMesh) -> anyhow::Result<()> {
-    todo!("mesh I/O helper")
+/// Writes the mesh as OBJ ([`obj_string`]), atomically.
+pub fn write_obj(path: &Path, mesh: &SurfaceMesh) -> Result<(), MeshError> {
+    let file = path.display().to_string();
+    check_structure(mesh).map_err(|e| e.in_file(&file))?;
+    write_atomically(path, obj_string(mesh).as_bytes()).map_err(|e| MeshError::new(file, e.into()))
 }
 
-pub fn write_glb(_path: &Path, _mesh: &SurfaceMesh, _extras: &GlbExtras) -> anyhow::Result<()> {
-    todo!("mesh I/O helper")
+/// Writes `bytes` to a temporary file next to `path`, then renames it over
+/// `path`, so readers never see a partial file.
+fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = match path.parent() {
+        Some(dir) if !dir.as_os_str().is_empty() => dir,
+        _ => Path::new("."),
+    };
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(".fauna-").suffix(".tmp");
+    // Temporary files are private by default; give the result the usual mode.
+    #[cfg(unix)]
+    builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
+    let mut tmp = builder.tempfile_in(dir)?;
+    tmp.write_all(bytes)?;
+    tmp.as_file().sync_all()?;
+    tmp.persist(path).map_err(|e| e.error)?;
+    Ok(())
 }
