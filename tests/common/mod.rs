@@ -46,10 +46,14 @@ fn unpacked() -> Option<&'static Path> {
 /// message) when the data directory is absent.
 pub fn reference_mesh(relative: &str) -> Option<SurfaceMesh> {
     let Some(dir) = unpacked() else {
-        eprintln!("skipping: no reference data in {} (set FAUNA_DATA)", data_dir().display());
+        eprintln!(
+            "skipping: no reference data in {} (set FAUNA_DATA)",
+            data_dir().display()
+        );
         return None;
     };
-    let loaded = read_mesh(&dir.join(relative), &ReadOptions::default()).expect("reference mesh reads");
+    let loaded =
+        read_mesh(&dir.join(relative), &ReadOptions::default()).expect("reference mesh reads");
     Some(loaded.mesh)
 }
 
