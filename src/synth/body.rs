@@ -235,12 +235,9 @@ impl Body {
         );
 
         // Neck, skull, muzzle and ears.
-        let neck_base = Vec3::new(0.0, 0.70, 0.24);
-        add(
-            cone(neck_base, at("head"), [0.10, 0.075]),
-            BodyPart::Neck,
-            0.06,
-        );
+        // The neck ends under the back of the skull, clear of the ears.
+        let (neck_base, nape) = (Vec3::new(0.0, 0.70, 0.24), Vec3::new(0.0, 0.85, 0.43));
+        add(cone(neck_base, nape, [0.10, 0.07]), BodyPart::Neck, 0.06);
         add(
             ellipsoid([0.0, 0.92, 0.48], [0.10, 0.09, 0.11]),
             BodyPart::Head,
@@ -257,9 +254,9 @@ impl Body {
         ] {
             let x = side.sign();
             let corners = [
-                Vec3::new(0.03 * x, 0.97, 0.47),
-                Vec3::new(0.09 * x, 0.95, 0.45),
-                Vec3::new(0.075 * x, 1.07, 0.45),
+                Vec3::new(0.03 * x, 0.97, 0.51),
+                Vec3::new(0.085 * x, 0.955, 0.50),
+                Vec3::new(0.075 * x, 1.07, 0.48),
             ];
             add(
                 Shape::RoundTriangle {

@@ -187,7 +187,7 @@ pub fn vertex_neighbours(mesh: &SurfaceMesh) -> Vec<Vec<u32>> {
 }
 
 /// `field(p)` and its forward-difference gradient.
-pub fn value_and_gradient(field: &impl Fn(&Vec3) -> f64, p: &Vec3) -> (f64, Vec3) {
+fn value_and_gradient(field: &impl Fn(&Vec3) -> f64, p: &Vec3) -> (f64, Vec3) {
     const H: f64 = 1e-7;
     let f = field(p);
     let g = Vec3::from_fn(|i, _| {

@@ -38,7 +38,7 @@ use std::path::{Path, PathBuf};
 /// bounding-box diagonal is about 2.1), chosen for 7-8k vertices.
 const GRID_SPACING: f64 = 0.034;
 /// Tangential smoothing steps after polygonising.
-const SMOOTHING_STEPS: usize = 3;
+const SMOOTHING_STEPS: usize = 6;
 
 /// What to generate.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -122,3 +122,46 @@ impl Pose {
             .collect()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn rest_pose_moves_nothing() {
+        let s = Skeleton::quadruped();
+        let rest = Pose::rest(&s);
+        assert!(rest
+            .joint_transforms(&s)
+            .iter()
+            .all(|t| *t == Isometry3::identity()));
+    }
+
+    #[test]
+    fn a_joint_turns_its_subtree_about_itself() {
+        let s = Skeleton::quadruped();
+        let mut pose = Pose::rest(&s);
+        let knee = s.index("knee_l").unwrap();
+        pose.rotations[knee] = UnitQuaternion::from_axis_angle(&Vec3::x_axis(), 0.5);
+        let before: Vec<Vec3> = s.joints.iter().map(|j| j.position).collect();
+        let after = pose.joint_positions(&s);
+        let ankle = s.index("ankle_l").unwrap();
+        for (j, joint) in s.joints.iter().enumerate() {
+            let in_subtree = s.chain(j).contains(&knee) && j != knee;
+            assert_eq!(in_subtree, before[j] != after[j], "{}", joint.name);
+        }
+        let span = |p: &[Vec3]| (p[ankle] - p[knee]).norm();
+        assert!((span(&before) - span(&after)).abs() < 1e-12);
+        let turned = (before[ankle] - before[knee]).angle(&(after[ankle] - after[knee]));
+        assert!((turned - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn sampling_is_seeded() {
+        let s = Skeleton::quadruped();
+        let draw = |seed| Pose::sample(&s, &mut rand::rngs::ChaCha8Rng::seed_from_u64(seed));
+        assert_eq!(draw(7), draw(7));
+        assert_ne!(draw(7), draw(8));
+    }
+}

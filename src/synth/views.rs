@@ -104,3 +104,73 @@ pub fn stratified_vertices(parts: &[BodyPart], count: usize, rng: &mut impl Rng)
     }
     chosen
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn look_at_frames_the_mesh_upright() {
+        let corners = (0..8)
+            .map(|c| {
+                Vec3::new(
+                    (c & 1) as f64 * 2.0,
+                    ((c >> 1) & 1) as f64,
+                    ((c >> 2) & 1) as f64 * 0.5,
+                )
+            })
+            .collect();
+        let mesh = SurfaceMesh::new(corners, Vec::new());
+        for (azimuth, elevation) in [(0.0, 0.0), (90.0, 30.0), (200.0, -15.0), (315.0, 45.0)] {
+            let camera = look_at(&mesh, azimuth, elevation);
+            let r = camera.rotation.matrix();
+            assert!((r.determinant() - 1.0).abs() < 1e-12);
+            assert!(r.row(1)[1] < 0.0, "image y points down");
+            let pixels: Vec<[f64; 2]> = mesh.positions.iter().map(|p| camera.project(p)).collect();
+            let extent = |k: usize| {
+                let vals = pixels.iter().map(|p| p[k]);
+                let (lo, hi) = vals.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+                    (a.min(v), b.max(v))
+                });
+                (lo, hi)
+            };
+            let ((x0, x1), (y0, y1)) = (extent(0), extent(1));
+            let fill = ((x1 - x0) / WIDTH as f64).max((y1 - y0) / HEIGHT as f64);
+            assert!((fill - FILL).abs() < 1e-12);
+            assert!(
+                ((x0 + x1) / 2.0 - 320.0).abs() < 1e-9 && ((y0 + y1) / 2.0 - 240.0).abs() < 1e-9
+            );
+        }
+        // From the front (+Z), the animal's left (+X) is on the image's right.
+        let front = look_at(&mesh, 0.0, 0.0);
+        assert!(front.project(&Vec3::x())[0] > front.project(&Vec3::zeros())[0]);
+    }
+
+    #[test]
+    fn clicks_fill_regions_round_robin() {
+        let parts: Vec<BodyPart> = BodyPart::ALL.iter().flat_map(|&p| [p; 3]).collect();
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(3);
+        for count in [6, 7, 20, parts.len()] {
+            let chosen = stratified_vertices(&parts, count, &mut rng);
+            assert_eq!(chosen.len(), count);
+            let mut unique = chosen.clone();
+            unique.sort_unstable();
+            unique.dedup();
+            assert_eq!(unique.len(), count, "distinct vertices");
+        }
+        // Torso+neck and head+ears hold 6 and 9 vertices, the others 3: with
+        // 25 clicks the small regions fill up and the rest is shared out.
+        let chosen = stratified_vertices(&parts, 25, &mut rng);
+        let per_region: Vec<usize> = REGIONS
+            .iter()
+            .map(|r| {
+                chosen
+                    .iter()
+                    .filter(|&&v| r.contains(&parts[v as usize]))
+                    .count()
+            })
+            .collect();
+        assert_eq!(per_region, [5, 5, 3, 3, 3, 3, 3]);
+    }
+}
