@@ -38,13 +38,16 @@ pub fn marching_tetrahedra(
     let size = bounds.max - bounds.min;
     let dims = size.map(|s| (s / spacing).ceil() as usize + 5);
     let (nx, ny, nz) = (dims.x, dims.y, dims.z);
-    let point =
-        |i: usize, j: usize, k: usize| origin + Vec3::new(i as f64, j as f64, k as f64) * spacing;
+    // Grid point `g` is (i, j, k) = (g % nx, g / nx % ny, g / (nx ny)).
+    let point = |g: usize| {
+        let (i, j, k) = (g % nx, (g / nx) % ny, g / (nx * ny));
+        origin + Vec3::new(i as f64, j as f64, k as f64) * spacing
+    };
     let nudge = NUDGE * spacing;
     let values: Vec<f64> = (0..nx * ny * nz)
         .into_par_iter()
         .map(|g| {
-            let f = field(&point(g % nx, (g / nx) % ny, g / (nx * ny)));
+            let f = field(&point(g));
             if f.abs() < nudge {
                 nudge
             } else {
@@ -60,9 +63,7 @@ pub fn marching_tetrahedra(
         *crossings.entry(key).or_insert_with(|| {
             let (fa, fb) = (values[a], values[b]);
             let t = fa / (fa - fb);
-            let pa = point(a % nx, (a / nx) % ny, a / (nx * ny));
-            let pb = point(b % nx, (b / nx) % ny, b / (nx * ny));
-            mesh.positions.push(pa + (pb - pa) * t);
+            mesh.positions.push(point(a) + (point(b) - point(a)) * t);
             (mesh.positions.len() - 1) as u32
         })
     };
@@ -103,10 +104,9 @@ pub fn marching_tetrahedra(
                         ],
                         _ => continue,
                     };
-                    let (p_in, p_out) = (ins[0], outs[0]);
-                    let outward = point(p_out % nx, (p_out / nx) % ny, p_out / (nx * ny))
-                        - point(p_in % nx, (p_in / nx) % ny, p_in / (nx * ny));
-                    emit_polygon(&mut mesh, &cycle, &outward);
+                    // The interpolant's zero set in a tet is planar and
+                    // separates inside from outside corners.
+                    emit_polygon(&mut mesh, &cycle, &(point(outs[0]) - point(ins[0])));
                 }
             }
         }

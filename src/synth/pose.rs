@@ -21,15 +21,18 @@ impl Pose {
         }
     }
 
-    /// A random plausible articulation of [`Skeleton::quadruped`], in
-    /// degrees about X (flexion: the legs, spine, neck and tail lie in the YZ
-    /// plane), Y (turn) and Z (roll): spine bent, turned and twisted ±10° per
-    /// joint; neck −20..25° and ±25°; head ±20°, ±30°, ±15°; tail curled by a
-    /// shared −10..25° and swayed by a shared ±20° per joint (±6° jitter);
-    /// shoulders swung −25..15° and hips −15..25° (+ is backwards) and both
-    /// spread outward 0-8°; knees and
-    /// elbows flexed 20-70°, ankles and wrists counter-flexed by 30-90% of
-    /// that; paws ±15°.
+    /// A random plausible articulation of [`Skeleton::quadruped`], as angles
+    /// in degrees about X (flexion; a positive angle turns forward-pointing
+    /// bones down, backward-pointing ones up and downward-pointing ones
+    /// back), then Y (turn) and Z (roll):
+    /// - spine and chest: ±10° each way;
+    /// - neck: −20..25° about X, ±25° about Y; head: ±20°, ±30°, ±15°;
+    /// - tail: a shared curl of −10..25° and sway of ±20° per joint, ±6°
+    ///   jitter;
+    /// - shoulders −25..15° and hips −15..25° about X (front legs reach
+    ///   forward, hind legs back, so they stay apart), spread outward 0-8°;
+    /// - knees and elbows flexed 20-70°, ankles and wrists counter-flexed by
+    ///   30-90% of that, paws ±15°.
     pub fn sample(skeleton: &Skeleton, rng: &mut impl Rng) -> Pose {
         let mut u = |lo: f64, hi: f64| lo + (hi - lo) * rng.random::<f64>();
         let (curl, sway) = (u(-10.0, 25.0), u(-20.0, 20.0));
@@ -47,8 +50,6 @@ impl Pose {
                 "neck" => [u(-20.0, 25.0), u(-25.0, 25.0), 0.0],
                 "head" => [u(-20.0, 20.0), u(-30.0, 30.0), u(-15.0, 15.0)],
                 _ if kind.starts_with("tail") => [curl + u(-6.0, 6.0), sway + u(-6.0, 6.0), 0.0],
-                // +X swings a leg backwards: front legs reach forward more,
-                // hind legs back, so that they stay apart.
                 "shoulder" => [u(-25.0, 15.0), 0.0, outward * u(0.0, 8.0)],
                 "hip" => [u(-15.0, 25.0), 0.0, outward * u(0.0, 8.0)],
                 // Knees fold backwards (+X), elbows forwards (−X).

@@ -25,10 +25,10 @@ pub const REGIONS: [&[BodyPart]; 7] = [
     &[BodyPart::HindRightLeg],
 ];
 
-/// The camera looking at the origin from `azimuth` (degrees about +Y, 0 =
+/// The camera viewing from `azimuth` (degrees about +Y, 0 =
 /// from the front, +Z) and `elevation` (degrees above the horizon), image y
 /// pointing down the world's +Y, scaled and shifted so that `mesh` spans
-/// [`FILL`] of the image, centred.
+/// 70% of the image width or height (whichever binds), centred.
 pub fn look_at(mesh: &SurfaceMesh, azimuth: f64, elevation: f64) -> WeakPerspective {
     let (az, el) = (azimuth.to_radians(), elevation.to_radians());
     let eye = Vec3::new(el.cos() * az.sin(), el.sin(), el.cos() * az.cos());
