@@ -2,7 +2,6 @@
 //! auxiliary tet mesh, embed the surface by MLS, and check the result.
 
 use crate::mesh::{Normalization, SurfaceMesh, Vec3};
-use crate::spatial::PointGrid;
 use crate::tet::deform::{DeformError, DeformationGradient};
 use crate::tet::embed::{mls_embedding, EmbedError, Embedding};
 use crate::tet::TetMesh;
@@ -70,8 +69,8 @@ pub struct PrepareReport {
     pub min_tet_volume: f64,
     /// Worst σmax(D_j)/σmin(D_j) over the tets (regular tet: 2).
     pub max_rest_condition: f64,
-    /// Largest distance from a surface vertex to its nearest tet vertex, in
-    /// units of the template's bounding-box diagonal (a missing leg shows here).
+    /// Largest distance from a surface vertex to the tet mesh (0 inside), in
+    /// units of the template's bounding-box diagonal: a missing leg shows here.
     pub max_surface_to_tet_distance: f64,
     /// Max relative error of x = Vα when the tets are deformed by an affine map.
     pub embedding_affine_error: f64,
@@ -116,12 +115,7 @@ pub fn prepare(
         &probe,
         &Vec3::new(0.3, -0.7, 0.2),
     );
-    let grid = PointGrid::from_points(&unit_tets.vertices, 0.05);
-    let max_surface_to_tet_distance = unit_surface
-        .positions
-        .iter()
-        .filter_map(|p| grid.nearest(p).map(|k| (unit_tets.vertices[k] - p).norm()))
-        .fold(0.0, f64::max);
+    let max_surface_to_tet_distance = unit_tets.max_distance_outside(&unit_surface.positions);
     let m = unit_tets.tets.len();
     let volume_scale = normalization.scale.powi(-3);
     let report = PrepareReport {

@@ -37,10 +37,11 @@ fn check_prepared(name: &str, surface: &SurfaceMesh) -> PreparedTemplate {
         worst <= MAX_CONDITION,
         "{name}: worst rest condition {worst}"
     );
-    assert_eq!(worst, r.max_rest_condition);
+    // the report measures in unit-diagonal units, the mesh is in template units
+    assert!((worst / r.max_rest_condition - 1.0).abs() < 1e-9);
     // Every part of the surface has tets nearby (a missing leg or tail shows here).
     assert!(
-        r.max_surface_to_tet_distance < 0.08,
+        r.max_surface_to_tet_distance < 0.05,
         "{name}: {}",
         r.max_surface_to_tet_distance
     );
@@ -88,6 +89,22 @@ fn synthetic_animal_tet_mesh_holds_every_joint() {
             joint.name
         );
     }
+    // The coverage check would catch a lost part: cut the tail off.
+    let tail = data.template.skeleton.joint("tail2").position;
+    let mut cut = prepared.tets.clone();
+    let keep: Vec<bool> = (0..cut.tets.len())
+        .map(|j| {
+            let c: Vec3 = cut.tets[j]
+                .iter()
+                .map(|&v| cut.vertices[v as usize])
+                .sum::<Vec3>()
+                / 4.0;
+            (c - tail).norm() > 0.15 * data.template.mesh.bounding_box().unwrap().diagonal()
+        })
+        .collect();
+    cut.retain_tets(|j| keep[j]);
+    let diagonal = data.template.mesh.bounding_box().unwrap().diagonal();
+    assert!(cut.max_distance_outside(&data.template.mesh.positions) / diagonal > 0.05);
 }
 
 #[test]

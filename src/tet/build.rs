@@ -29,7 +29,7 @@ use super::TetMesh;
 use crate::mesh::bvh::TriangleBvh;
 use crate::mesh::{SurfaceMesh, Vec3};
 use crate::spatial::PointGrid;
-use rand::rngs::StdRng;
+use rand::rngs::ChaCha8Rng;
 use rand::{RngExt, SeedableRng};
 use rayon::prelude::*;
 use std::collections::HashMap;
@@ -47,9 +47,17 @@ const MIN_SPACING: f64 = 0.12;
 /// Lattice points closer than this (× bulk spacing) to the surface are dropped.
 const LATTICE_CLEARANCE: f64 = 0.9;
 /// Rounds of sliver fixing before the survivors are peeled.
-const SLIVER_ROUNDS: usize = 8;
-/// Recalibrations of the bulk spacing towards the target tet count.
+const SLIVER_ROUNDS: usize = 16;
+/// Tets searched for a detour around a sliver before it counts as a bridge.
+const LOCAL_SEARCH: usize = 64;
+/// Largest factor by which thin-part spacing follows a coarser bulk.
+const THIN_COARSENING: f64 = 1.25;
+/// Rebuilds with other jitter seeds when a part was cut off.
+const RETRIES: usize = 4;
+/// Recalibrations of the bulk spacing on carved counts, per full build.
 const CALIBRATION_ROUNDS: usize = 6;
+/// Full builds (with sliver handling) while the count is off by more than 10%.
+const FULL_BUILDS: usize = 3;
 
 /// TetGen is not thread-safe (tritet's documentation): one call at a time.
 static TETGEN: Mutex<()> = Mutex::new(());
@@ -76,13 +84,20 @@ pub struct BuildReport {
     pub spacing: f64,
     pub surface_samples: usize,
     pub interior_samples: usize,
-    pub delaunay_tets: usize,
+    /// Delaunay tets inside the surface, before sliver handling.
     pub carved_tets: usize,
     /// Sample points deleted or moved to fix slivers.
     pub sliver_fixes: usize,
     pub peeled_slivers: usize,
     /// Tets dropped because they were not face-connected to the largest part.
     pub dropped_tets: usize,
+}
+
+impl BuildReport {
+    /// Whether more than 2% of the tets were cut off the main component.
+    pub fn lost_a_part(&self) -> bool {
+        self.dropped_tets as f64 > 0.02 * (self.carved_tets as f64)
+    }
 }
 
 #[derive(Debug, Error)]
@@ -131,30 +146,56 @@ pub fn build_tet_mesh(
     let target = params.target_tets.max(1) as f64;
     let initial = (12.0 * volume / target).cbrt();
     let mut spacing = initial;
-    let mut best: Option<(TetMesh, BuildReport)> = None;
-    for _ in 0..CALIBRATION_ROUNDS {
-        let built = build_with_spacing(
+    // Thin parts coarsen with the bulk, but never beyond THIN_COARSENING.
+    let sample = |spacing: f64| {
+        samples(
             surface,
-            &inside,
+            &bvh,
             &candidates,
             spacing,
-            spacing / initial,
-            params.seed,
-        )?;
-        let count = built.0.tets.len() as f64;
-        let error = (count / target - 1.0).abs();
-        let better = best
-            .as_ref()
-            .is_none_or(|(m, _)| error < (m.tets.len() as f64 / target - 1.0).abs());
-        if better {
+            (spacing / initial).min(THIN_COARSENING),
+        )
+    };
+    let mut kept_per_carved = 0.9; // measured by each full build
+    let mut seed = params.seed;
+    let mut best: Option<(TetMesh, BuildReport)> = None;
+    let score = |(mesh, report): &(TetMesh, BuildReport)| {
+        (
+            report.lost_a_part(),
+            (mesh.tets.len() as f64 / target - 1.0).abs(),
+        )
+    };
+    for _ in 0..FULL_BUILDS {
+        // Calibrate the spacing on carved Delaunay counts: cheap, no slivers.
+        for _ in 0..CALIBRATION_ROUNDS {
+            let (points, _) = sample(spacing);
+            let predicted = carved_delaunay(&inside, &points)?.tets.len() as f64 * kept_per_carved;
+            if (predicted / target - 1.0).abs() < 0.04 {
+                break;
+            }
+            spacing *= (predicted / target).cbrt().clamp(0.7, 1.4);
+        }
+        let (points, surface_count) = sample(spacing);
+        let mut built = build_from_samples(&inside, points.clone(), surface_count, spacing, seed)?;
+        // A sliver bridge that could not be fixed cut a part off: retry with
+        // other jitter, as the authors' pipeline retried its mesher.
+        for _ in 0..RETRIES {
+            if !built.1.lost_a_part() {
+                break;
+            }
+            seed += 1;
+            built = build_from_samples(&inside, points.clone(), surface_count, spacing, seed)?;
+        }
+        kept_per_carved = built.0.tets.len() as f64 / built.1.carved_tets.max(1) as f64;
+        let done = score(&built).1 < 0.1;
+        if best.as_ref().is_none_or(|b| score(&built) < score(b)) {
             best = Some(built);
         }
-        if error < 0.08 {
+        if done {
             break;
         }
-        spacing *= (count / target).cbrt().clamp(0.7, 1.4);
     }
-    let (mesh, mut report) = best.expect("at least one calibration round");
+    let (mesh, mut report) = best.expect("at least one full build");
     report.spacing /= diagonal;
     Ok((mesh, report))
 }
@@ -191,36 +232,65 @@ fn candidates(surface: &SurfaceMesh, bvh: &TriangleBvh, diagonal: f64) -> Vec<Ca
         .collect()
 }
 
-fn build_with_spacing(
+/// All sample points for bulk spacing `a` (thin parts scaled by `coarsening`).
+fn samples(
     surface: &SurfaceMesh,
-    inside: &InsideCache,
+    bvh: &TriangleBvh,
     candidates: &[Candidate],
     a: f64,
     coarsening: f64,
-    seed: u64,
-) -> Result<(TetMesh, BuildReport), BuildError> {
+) -> (Vec<Sample>, usize) {
     let mut samples = surface_samples(candidates, a, coarsening);
     let surface_count = samples.len();
-    samples.extend(interior_samples(surface, inside.bvh, &samples, a));
+    samples.extend(interior_samples(surface, bvh, &samples, a));
+    (samples, surface_count)
+}
+
+/// Fixes and peels the slivers of the carved Delaunay mesh of `samples`,
+/// then keeps its largest component.
+fn build_from_samples(
+    inside: &InsideCache,
+    mut samples: Vec<Sample>,
+    surface_count: usize,
+    a: f64,
+    seed: u64,
+) -> Result<(TetMesh, BuildReport), BuildError> {
+    let mut mesh = carved_delaunay(inside, &samples)?;
     let mut report = BuildReport {
         spacing: a,
         surface_samples: surface_count,
         interior_samples: samples.len() - surface_count,
-        delaunay_tets: 0,
-        carved_tets: 0,
+        carved_tets: mesh.tets.len(),
         sliver_fixes: 0,
         peeled_slivers: 0,
         dropped_tets: 0,
     };
-    let mut rng = StdRng::seed_from_u64(seed);
-    let mut mesh = carved_delaunay(inside, &samples, &mut report)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     for _ in 0..SLIVER_ROUNDS {
-        let fixes = fix_slivers(&mesh, &mut samples, a, &mut rng);
-        if fixes == 0 {
+        let before = stuck_slivers(&mesh);
+        if before.is_empty() {
             break;
         }
-        report.sliver_fixes += fixes;
-        mesh = carved_delaunay(inside, &samples, &mut report)?;
+        let moves = perturb_slivers(&before, &mut samples, &mut rng);
+        mesh = carved_delaunay(inside, &samples)?;
+        // Keep a move only if it left its vertex in fewer slivers.
+        let after = stuck_slivers(&mesh);
+        let (count_before, count_after) = (
+            incidence(&before, samples.len()),
+            incidence(&after, samples.len()),
+        );
+        let mut reverted = false;
+        for (v, old) in moves {
+            if count_after[v] >= count_before[v] {
+                samples[v].position = old;
+                reverted = true;
+            } else {
+                report.sliver_fixes += 1;
+            }
+        }
+        if reverted {
+            mesh = carved_delaunay(inside, &samples)?;
+        }
     }
     report.peeled_slivers = peel_slivers(&mut mesh);
     let (labels, _) = mesh.face_components();
@@ -233,55 +303,60 @@ fn build_with_spacing(
     Ok((mesh, report))
 }
 
-/// One round of sliver fixing: for every sliver inside the mesh or in a thin
-/// part (where peeling could cut a leg off), delete one of its interior
-/// vertices, or move one of its surface vertices tangentially by 0.3 of its
-/// spacing. Returns how many samples changed.
-fn fix_slivers(mesh: &TetMesh, samples: &mut Vec<Sample>, a: f64, rng: &mut StdRng) -> usize {
-    let boundary = boundary_tets(mesh);
-    let thin = |j: usize| {
-        mesh.tets[j]
-            .iter()
-            .any(|&v| samples[v as usize].spacing < a)
-    };
-    let bad: Vec<usize> = slivers(mesh)
+/// The slivers that peeling cannot remove: inside the mesh (peeling would
+/// leave a void) or bridges (peeling would cut a leg or a tail off), as
+/// vertex quadruples.
+fn stuck_slivers(mesh: &TetMesh) -> Vec<[u32; 4]> {
+    peel_plan(mesh)
+        .1
         .into_iter()
-        .filter(|&j| !boundary[j] || thin(j))
-        .collect();
-    let mut touched = vec![false; samples.len()];
-    let mut deleted = vec![false; samples.len()];
-    let mut fixes = 0;
-    for j in bad {
-        let tet = mesh.tets[j];
-        if tet.iter().any(|&v| touched[v as usize]) {
-            continue; // a neighbour's fix already changes this tet
-        }
-        if let Some(&v) = tet.iter().find(|&&v| samples[v as usize].normal.is_none()) {
-            deleted[v as usize] = true;
-        } else {
-            let sample = &mut samples[tet[rng.random_range(0..4)] as usize];
-            let (n, _) = sample
-                .normal
-                .expect("a tet without interior vertices has only surface samples");
-            let mut step = Vec3::new(
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-            );
-            step -= n * n.dot(&step);
-            sample.position += step * (0.3 * sample.spacing);
-        }
-        fixes += 1;
-        for &v in &tet {
-            touched[v as usize] = true;
+        .map(|j| mesh.tets[j])
+        .collect()
+}
+
+/// How many of `tets` each of `n` vertices belongs to.
+fn incidence(tets: &[[u32; 4]], n: usize) -> Vec<usize> {
+    let mut count = vec![0; n];
+    for t in tets {
+        for &v in t {
+            count[v as usize] += 1;
         }
     }
-    let mut index = 0;
-    samples.retain(|_| {
-        index += 1;
-        !deleted[index - 1]
-    });
-    fixes
+    count
+}
+
+/// Moves one random vertex of every given sliver (not sharing a vertex with
+/// an earlier one) by 0.3 of its spacing in a random direction, along the
+/// surface for surface samples. Returns the moved vertices and their old
+/// positions.
+fn perturb_slivers(
+    slivers: &[[u32; 4]],
+    samples: &mut [Sample],
+    rng: &mut ChaCha8Rng,
+) -> Vec<(usize, Vec3)> {
+    let mut touched = vec![false; samples.len()];
+    let mut moves = Vec::new();
+    for tet in slivers {
+        if tet.iter().any(|&v| touched[v as usize]) {
+            continue; // a neighbour's move already changes this tet
+        }
+        let v = tet[rng.random_range(0..4)] as usize;
+        let sample = &mut samples[v];
+        let mut step = Vec3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        );
+        if let Some((n, _)) = sample.normal {
+            step -= n * n.dot(&step);
+        }
+        moves.push((v, sample.position));
+        sample.position += step * (0.3 * sample.spacing);
+        for &u in tet {
+            touched[u as usize] = true;
+        }
+    }
+    moves
 }
 
 /// Poisson-disk subset of the candidates, finest spacing first; thin-part
@@ -413,14 +488,9 @@ impl<'a> InsideCache<'a> {
 
 /// Delaunay tetrahedralisation of the samples, keeping the tets whose
 /// centroid is inside the surface.
-fn carved_delaunay(
-    inside: &InsideCache,
-    samples: &[Sample],
-    report: &mut BuildReport,
-) -> Result<TetMesh, BuildError> {
+fn carved_delaunay(inside: &InsideCache, samples: &[Sample]) -> Result<TetMesh, BuildError> {
     let points: Vec<Vec3> = samples.iter().map(|s| s.position).collect();
     let tets = delaunay(&points)?;
-    report.delaunay_tets = tets.len();
     let mut mesh = TetMesh {
         vertices: points,
         tets,
@@ -434,7 +504,6 @@ fn carved_delaunay(
         .filter(|(_, &k)| k)
         .map(|(t, _)| *t)
         .collect();
-    report.carved_tets = mesh.tets.len();
     Ok(mesh)
 }
 
@@ -465,39 +534,83 @@ fn slivers(mesh: &TetMesh) -> Vec<usize> {
         .collect()
 }
 
-/// Whether each tet has a face on the mesh boundary.
-fn boundary_tets(mesh: &TetMesh) -> Vec<bool> {
-    let mut uses: HashMap<[u32; 3], u32> = HashMap::new();
-    for j in 0..mesh.tets.len() {
-        for f in mesh.faces_of(j) {
-            *uses.entry(f).or_default() += 1;
-        }
+/// Splits the slivers into those that can be peeled — repeatedly, a sliver
+/// on the (shrinking) boundary whose removal keeps its neighbours connected —
+/// and the stuck rest.
+fn peel_plan(mesh: &TetMesh) -> (Vec<usize>, Vec<usize>) {
+    let neighbours = mesh.face_neighbours();
+    let mut bad = slivers(mesh);
+    let mut removed = vec![false; mesh.tets.len()];
+    let mut peeled = Vec::new();
+    let mut changed = true;
+    while changed {
+        changed = false;
+        bad.retain(|&j| {
+            let exposed = neighbours[j]
+                .iter()
+                .any(|n| n.is_none_or(|n| removed[n as usize]));
+            let peel = exposed && stays_connected_without(j, &neighbours, &removed);
+            if peel {
+                removed[j] = true;
+                peeled.push(j);
+                changed = true;
+            }
+            !peel
+        });
     }
-    (0..mesh.tets.len())
-        .map(|j| mesh.faces_of(j).iter().any(|f| uses[f] == 1))
-        .collect()
+    (peeled, bad)
 }
 
-/// Removes slivers from the boundary inwards (peeling one exposes the next);
-/// returns how many were removed, interior ones that remain included.
+/// Removes every sliver: the peelable ones, then the stuck ones the fixing
+/// rounds left (which may split the mesh). Returns how many were removed.
 fn peel_slivers(mesh: &mut TetMesh) -> usize {
-    let before = mesh.tets.len();
-    loop {
-        let bad = slivers(mesh);
-        if bad.is_empty() {
-            break;
-        }
-        let boundary = boundary_tets(mesh);
-        let peel: Vec<usize> = bad.iter().copied().filter(|&j| boundary[j]).collect();
-        let remove: std::collections::HashSet<usize> = if peel.is_empty() { bad } else { peel }
-            .into_iter()
-            .collect();
-        mesh.tets = (0..mesh.tets.len())
-            .filter(|j| !remove.contains(j))
-            .map(|j| mesh.tets[j])
-            .collect();
+    let (peeled, stuck) = peel_plan(mesh);
+    let mut removed = vec![false; mesh.tets.len()];
+    for &j in peeled.iter().chain(&stuck) {
+        removed[j] = true;
     }
-    before - mesh.tets.len()
+    mesh.tets = (0..mesh.tets.len())
+        .filter(|&j| !removed[j])
+        .map(|j| mesh.tets[j])
+        .collect();
+    peeled.len() + stuck.len()
+}
+
+/// Whether the live face neighbours of tet `j` still reach each other
+/// through live tets without `j`, searching at most [`LOCAL_SEARCH`] tets
+/// (a detour longer than that counts as disconnected: conservative).
+fn stays_connected_without(j: usize, neighbours: &[[Option<u32>; 4]], removed: &[bool]) -> bool {
+    let live: Vec<u32> = neighbours[j]
+        .iter()
+        .flatten()
+        .copied()
+        .filter(|&n| !removed[n as usize])
+        .collect();
+    if live.len() <= 1 {
+        return true;
+    }
+    let mut seen: Vec<u32> = vec![j as u32, live[0]];
+    let mut queue = std::collections::VecDeque::from([live[0]]);
+    let mut missing = live.len() - 1;
+    while let Some(t) = queue.pop_front() {
+        for &n in neighbours[t as usize].iter().flatten() {
+            if removed[n as usize] || seen.contains(&n) {
+                continue;
+            }
+            if live.contains(&n) {
+                missing -= 1;
+                if missing == 0 {
+                    return true;
+                }
+            }
+            if seen.len() >= LOCAL_SEARCH {
+                return false;
+            }
+            seen.push(n);
+            queue.push_back(n);
+        }
+    }
+    false
 }
 
 #[cfg(test)]

@@ -8,8 +8,10 @@ pub mod deform;
 pub mod embed;
 pub mod io;
 
-use crate::mesh::Vec3;
+use crate::mesh::bvh::TriangleBvh;
+use crate::mesh::{SurfaceMesh, Vec3};
 use nalgebra::Matrix3;
+use rayon::prelude::*;
 use std::collections::HashMap;
 
 /// A tetrahedral mesh: vertices and positively oriented tets.
@@ -52,44 +54,91 @@ impl TetMesh {
         }
     }
 
-    /// Components of tets connected through shared triangular faces; returns
-    /// every tet's label (0 = largest component) and the number of components.
-    pub fn face_components(&self) -> (Vec<usize>, usize) {
-        let mut parent: Vec<usize> = (0..self.tets.len()).collect();
-        fn find(parent: &mut [usize], mut x: usize) -> usize {
-            while parent[x] != x {
-                parent[x] = parent[parent[x]];
-                x = parent[x];
-            }
-            x
-        }
-        let mut first_owner: HashMap<[u32; 3], usize> = HashMap::new();
-        for (j, _) in self.tets.iter().enumerate() {
-            for face in self.faces_of(j) {
-                match first_owner.get(&face) {
-                    Some(&other) => {
-                        let (a, b) = (find(&mut parent, j), find(&mut parent, other));
-                        parent[a] = b;
-                    }
-                    None => {
-                        first_owner.insert(face, j);
-                    }
+    /// For every tet, the tet across each of its four faces (`None` on the boundary).
+    pub fn face_neighbours(&self) -> Vec<[Option<u32>; 4]> {
+        let mut owner: HashMap<[u32; 3], (u32, usize)> =
+            HashMap::with_capacity(2 * self.tets.len());
+        let mut neighbours = vec![[None; 4]; self.tets.len()];
+        for j in 0..self.tets.len() {
+            for (k, face) in self.faces_of(j).into_iter().enumerate() {
+                if let Some((other, slot)) = owner.remove(&face) {
+                    neighbours[j][k] = Some(other);
+                    neighbours[other as usize][slot] = Some(j as u32);
+                } else {
+                    owner.insert(face, (j as u32, k));
                 }
             }
         }
-        let roots: Vec<usize> = (0..self.tets.len()).map(|j| find(&mut parent, j)).collect();
-        let mut sizes: HashMap<usize, usize> = HashMap::new();
-        for &r in &roots {
-            *sizes.entry(r).or_default() += 1;
+        neighbours
+    }
+
+    /// Components of tets connected through shared triangular faces; returns
+    /// every tet's label (0 = largest component) and the number of components.
+    pub fn face_components(&self) -> (Vec<usize>, usize) {
+        let neighbours = self.face_neighbours();
+        let mut label = vec![usize::MAX; self.tets.len()];
+        let mut sizes = Vec::new();
+        for start in 0..self.tets.len() {
+            if label[start] != usize::MAX {
+                continue;
+            }
+            let component = sizes.len();
+            let mut stack = vec![start];
+            label[start] = component;
+            let mut size = 0;
+            while let Some(j) = stack.pop() {
+                size += 1;
+                for &n in neighbours[j].iter().flatten() {
+                    if label[n as usize] == usize::MAX {
+                        label[n as usize] = component;
+                        stack.push(n as usize);
+                    }
+                }
+            }
+            sizes.push(size);
         }
-        let mut order: Vec<(usize, usize)> = sizes.into_iter().collect();
-        order.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
-        let label: HashMap<usize, usize> = order
-            .iter()
-            .enumerate()
-            .map(|(i, &(r, _))| (r, i))
-            .collect();
-        (roots.iter().map(|r| label[r]).collect(), order.len())
+        // renumber by decreasing size (ties: first found first)
+        let mut order: Vec<usize> = (0..sizes.len()).collect();
+        order.sort_by(|&a, &b| sizes[b].cmp(&sizes[a]).then(a.cmp(&b)));
+        let mut rank = vec![0; sizes.len()];
+        for (r, &c) in order.iter().enumerate() {
+            rank[c] = r;
+        }
+        (label.into_iter().map(|c| rank[c]).collect(), sizes.len())
+    }
+
+    /// The boundary faces of the tet mesh as an outward-oriented surface
+    /// over the same vertices.
+    pub fn boundary_surface(&self) -> SurfaceMesh {
+        let neighbours = self.face_neighbours();
+        let mut faces = Vec::new();
+        for (j, [a, b, c, d]) in self.tets.iter().copied().enumerate() {
+            // faces_of order: abc, abd, acd, bcd; each listed outward for a
+            // positively oriented tet
+            let outward = [[a, b, c], [a, d, b], [a, c, d], [b, d, c]];
+            for (k, face) in outward.into_iter().enumerate() {
+                if neighbours[j][k].is_none() {
+                    faces.push(face);
+                }
+            }
+        }
+        SurfaceMesh::new(self.vertices.clone(), faces)
+    }
+
+    /// The largest distance from `points` to the volume of the tets (0 for a
+    /// point inside).
+    pub fn max_distance_outside(&self, points: &[Vec3]) -> f64 {
+        let hull = TriangleBvh::new(&self.boundary_surface());
+        points
+            .par_iter()
+            .map(|p| {
+                if hull.winding_number(p) > 0.5 {
+                    0.0
+                } else {
+                    hull.distance(p)
+                }
+            })
+            .reduce(|| 0.0, f64::max)
     }
 
     /// The four faces of tet `j` as sorted vertex triples (for adjacency).
@@ -186,6 +235,10 @@ pub(crate) mod tests {
         assert_eq!(m.face_components().1, 1);
         assert_eq!(m.edges().len(), 19);
         assert!(m.contains(&Vec3::new(0.3, 0.6, 0.2)));
+        let hull = m.boundary_surface();
+        assert_eq!(hull.faces.len(), 12);
+        assert!((hull.signed_volume() - 1.0).abs() < 1e-14);
+        assert!(crate::mesh::topology::edge_report(&hull).is_closed_manifold());
         assert!(!m.contains(&Vec3::new(1.3, 0.6, 0.2)));
     }
 
