@@ -95,6 +95,55 @@ pub fn face_components(mesh: &SurfaceMesh) -> (Vec<usize>, usize) {
     (roots.iter().map(|r| label[r]).collect(), order.len())
 }
 
+/// Marks a vertex dropped by [`largest_component`] in an old-to-new map.
+pub const DROPPED_VERTEX: u32 = u32::MAX;
+
+/// The component with the most faces (label 0 of [`face_components`]),
+/// its vertices renumbered compactly in their original order, and the map from
+/// old vertex ids to new ones ([`DROPPED_VERTEX`] for dropped vertices).
+pub fn largest_component(mesh: &SurfaceMesh) -> (SurfaceMesh, Vec<u32>) {
+    let (labels, _) = face_components(mesh);
+    let faces: Vec<[u32; 3]> = mesh
+        .faces
+        .iter()
+        .zip(&labels)
+        .filter(|(_, &l)| l == 0)
+        .map(|(f, _)| *f)
+        .collect();
+    let mut old_to_new = vec![DROPPED_VERTEX; mesh.positions.len()];
+    for &v in faces.iter().flatten() {
+        old_to_new[v as usize] = 0;
+    }
+    let mut positions = Vec::new();
+    for (old, new) in old_to_new.iter_mut().enumerate() {
+        if *new != DROPPED_VERTEX {
+            *new = positions.len() as u32;
+            positions.push(mesh.positions[old]);
+        }
+    }
+    let faces = faces
+        .into_iter()
+        .map(|f| f.map(|v| old_to_new[v as usize]))
+        .collect();
+    (SurfaceMesh::new(positions, faces), old_to_new)
+}
+
+/// The sorted neighbours of every vertex.
+pub fn vertex_neighbours(mesh: &SurfaceMesh) -> Vec<Vec<u32>> {
+    let mut n = vec![Vec::new(); mesh.positions.len()];
+    for f in &mesh.faces {
+        for k in 0..3 {
+            n[f[k] as usize].push(f[(k + 1) % 3]);
+            n[f[k] as usize].push(f[(k + 2) % 3]);
+        }
+    }
+    for list in &mut n {
+        list.sort_unstable();
+        list.dedup();
+    }
+    n
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -138,9 +187,15 @@ mod tests {
         p.extend(p2);
         f.extend(f2);
         f.push(f[4]); // make the second shell larger
-        let (labels, n) = face_components(&SurfaceMesh::new(p, f));
+        let mesh = SurfaceMesh::new(p, f);
+        let (labels, n) = face_components(&mesh);
         assert_eq!(n, 2);
         assert_eq!(labels[0], 1);
         assert_eq!(labels[4], 0);
+        let (largest, old_to_new) = largest_component(&mesh);
+        assert_eq!(largest.positions.len(), 4);
+        assert_eq!(old_to_new[..4], [DROPPED_VERTEX; 4]);
+        assert_eq!(old_to_new[4..], [0, 1, 2, 3]);
+        assert_eq!(vertex_neighbours(&largest)[0], [1, 2, 3]);
     }
 }

@@ -4,7 +4,7 @@
 //! grid sample takes the zero set of the piecewise-linear interpolant is a
 //! closed 2-manifold, and every triangle can be oriented from the signs.
 
-use crate::mesh::topology::face_components;
+use crate::mesh::topology::vertex_neighbours;
 use crate::mesh::{Aabb, SurfaceMesh, Vec3};
 use rayon::prelude::*;
 use std::collections::HashMap;
@@ -141,51 +141,6 @@ fn emit_polygon(mesh: &mut SurfaceMesh, cycle: &[u32], outward: &Vec3) {
     }
 }
 
-/// The largest face-connected component, its vertices kept in their order.
-pub fn largest_component(mesh: &SurfaceMesh) -> SurfaceMesh {
-    let (labels, _) = face_components(mesh);
-    let faces: Vec<[u32; 3]> = mesh
-        .faces
-        .iter()
-        .zip(&labels)
-        .filter(|(_, &l)| l == 0)
-        .map(|(f, _)| *f)
-        .collect();
-    let mut used = vec![false; mesh.positions.len()];
-    for &v in faces.iter().flatten() {
-        used[v as usize] = true;
-    }
-    let mut new_index = vec![u32::MAX; mesh.positions.len()];
-    let mut positions = Vec::new();
-    for (v, &u) in used.iter().enumerate() {
-        if u {
-            new_index[v] = positions.len() as u32;
-            positions.push(mesh.positions[v]);
-        }
-    }
-    let faces = faces
-        .iter()
-        .map(|f| f.map(|v| new_index[v as usize]))
-        .collect();
-    SurfaceMesh::new(positions, faces)
-}
-
-/// The sorted neighbours of every vertex.
-pub fn vertex_neighbours(mesh: &SurfaceMesh) -> Vec<Vec<u32>> {
-    let mut n = vec![Vec::new(); mesh.positions.len()];
-    for f in &mesh.faces {
-        for k in 0..3 {
-            n[f[k] as usize].push(f[(k + 1) % 3]);
-            n[f[k] as usize].push(f[(k + 2) % 3]);
-        }
-    }
-    for list in &mut n {
-        list.sort_unstable();
-        list.dedup();
-    }
-    n
-}
-
 /// `field(p)` and its forward-difference gradient.
 fn value_and_gradient(field: &impl Fn(&Vec3) -> f64, p: &Vec3) -> (f64, Vec3) {
     const H: f64 = 1e-7;
@@ -229,7 +184,7 @@ pub fn smooth_tangential(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mesh::topology::edge_report;
+    use crate::mesh::topology::{edge_report, face_components};
 
     #[test]
     fn sphere_is_closed_oriented_and_accurate() {
@@ -247,20 +202,5 @@ mod tests {
         assert!(mesh.positions.iter().all(|p| (p.norm() - 1.0).abs() < 1e-4));
         assert!(edge_report(&mesh).is_closed_manifold());
         assert!(mesh.signed_volume() > 0.0);
-    }
-
-    #[test]
-    fn largest_component_drops_the_smaller_shell() {
-        let two = |p: &Vec3| (p.norm() - 1.0).min((p - Vec3::new(3.0, 0.0, 0.0)).norm() - 0.5);
-        let bounds = Aabb {
-            min: Vec3::repeat(-1.0),
-            max: Vec3::new(3.5, 1.0, 1.0),
-        };
-        let both = marching_tetrahedra(two, &bounds, 0.1);
-        assert_eq!(face_components(&both).1, 2);
-        let big = largest_component(&both);
-        assert_eq!(face_components(&big).1, 1);
-        assert!(big.positions.iter().all(|p| p.x < 1.5));
-        assert!(edge_report(&big).is_closed_manifold());
     }
 }

@@ -26,7 +26,7 @@ pub use skinning::SkinWeights;
 use crate::annotations::{self, AnnotatedImage, Annotations, Click, ClickTarget};
 use crate::camera::CameraRecord;
 use crate::mesh::io::{write_glb, write_obj, GlbExtras};
-use crate::mesh::topology::{edge_report, face_components};
+use crate::mesh::topology::{self, edge_report, face_components};
 use crate::mesh::{SurfaceMesh, Vec3};
 use anyhow::Context;
 use rand::rngs::ChaCha8Rng;
@@ -94,7 +94,7 @@ impl Template {
         let body = body::Body::quadruped(&skeleton);
         let field = |p: &Vec3| body.field(p);
         let raw = isosurface::marching_tetrahedra(field, &body.bounds(), GRID_SPACING);
-        let mut mesh = isosurface::largest_component(&raw);
+        let mut mesh = topology::largest_component(&raw).0;
         isosurface::smooth_tangential(&mut mesh, &field, SMOOTHING_STEPS);
         check_surface(&mesh)?;
         let parts: Vec<BodyPart> = mesh.positions.iter().map(|p| body.part_at(p)).collect();

@@ -17,8 +17,8 @@
 //!   follow J (e.g. the spine slab stays in front of the hind legs).
 
 use super::body::BodyPart;
-use super::isosurface::vertex_neighbours;
 use super::skeleton::Skeleton;
+use crate::mesh::topology::vertex_neighbours;
 use crate::mesh::{SurfaceMesh, Vec3};
 
 /// Sparse skinning weights: per vertex, (joint, weight) pairs with positive

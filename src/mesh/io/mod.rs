@@ -126,7 +126,7 @@ impl Default for ReadOptions {
 
 /// Marks a file vertex in [`LoadedMesh::source_to_vertex`] that is not in the
 /// mesh (dropped by [`ReadOptions::keep_largest_component`]).
-pub const DROPPED_VERTEX: u32 = u32::MAX;
+pub use super::topology::DROPPED_VERTEX;
 
 /// A mesh as read, with how its vertices relate to the file's.
 #[derive(Debug, Clone)]
@@ -222,7 +222,7 @@ fn load(
         .iter()
         .any(|w| matches!(w, MeshWarning::Components { .. }));
     if opts.keep_largest_component && components {
-        let (kept, old_to_new) = largest_component(&mesh);
+        let (kept, old_to_new) = topology::largest_component(&mesh);
         warnings.extend(
             found
                 .into_iter()
@@ -246,36 +246,6 @@ fn load(
         warnings,
         format,
     })
-}
-
-/// The component with the most faces (label 0 of [`topology::face_components`]),
-/// its vertices renumbered compactly in their original order, and the map from
-/// old vertex ids to new ones ([`DROPPED_VERTEX`] for dropped vertices).
-fn largest_component(mesh: &SurfaceMesh) -> (SurfaceMesh, Vec<u32>) {
-    let (labels, _) = topology::face_components(mesh);
-    let faces: Vec<[u32; 3]> = mesh
-        .faces
-        .iter()
-        .zip(&labels)
-        .filter(|(_, &l)| l == 0)
-        .map(|(f, _)| *f)
-        .collect();
-    let mut old_to_new = vec![DROPPED_VERTEX; mesh.positions.len()];
-    for &v in faces.iter().flatten() {
-        old_to_new[v as usize] = 0;
-    }
-    let mut positions = Vec::new();
-    for (old, new) in old_to_new.iter_mut().enumerate() {
-        if *new != DROPPED_VERTEX {
-            *new = positions.len() as u32;
-            positions.push(mesh.positions[old]);
-        }
-    }
-    let faces = faces
-        .into_iter()
-        .map(|f| f.map(|v| old_to_new[v as usize]))
-        .collect();
-    (SurfaceMesh::new(positions, faces), old_to_new)
 }
 
 /// Fans polygon `corners` (at least 3) into triangles (c0, ci, ci+1).

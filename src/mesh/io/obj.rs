@@ -61,7 +61,8 @@ pub(super) fn parse(bytes: &[u8]) -> Result<SurfaceMesh, MeshErrorKind> {
     Ok(SurfaceMesh::new(positions, faces))
 }
 
-fn parse_position<'a>(
+/// Three coordinates from `words`, errors naming `line`.
+pub(super) fn parse_position<'a>(
     mut words: impl Iterator<Item = &'a str>,
     line: usize,
 ) -> Result<Vec3, MeshErrorKind> {

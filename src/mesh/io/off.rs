@@ -3,8 +3,9 @@
 //! face per line as `n i1 … in`. Columns after the coordinates or the indices
 //! (normals, colours) are ignored, and so are `#` comments and blank lines.
 
+use super::obj::parse_position;
 use super::{fan, MeshErrorKind};
-use crate::mesh::{SurfaceMesh, Vec3};
+use crate::mesh::SurfaceMesh;
 
 /// An OFF header keyword: `OFF` with optional `ST`, `C`, `N` prefixes. The
 /// 4D (`4OFF`) and n-dimensional (`nOFF`) variants are not accepted.
@@ -60,17 +61,7 @@ pub(super) fn parse(bytes: &[u8]) -> Result<SurfaceMesh, MeshErrorKind> {
                 "the header declares {vertex_count} vertices but the file ends after {v}"
             ))
         })?;
-        let mut xyz = [0.0; 3];
-        let mut words = l.split_whitespace();
-        for x in &mut xyz {
-            let word = words
-                .next()
-                .ok_or_else(|| MeshErrorKind::at_line(line, "a vertex needs 3 coordinates"))?;
-            *x = word
-                .parse()
-                .map_err(|_| MeshErrorKind::at_line(line, format!("{word:?} is not a number")))?;
-        }
-        positions.push(Vec3::from(xyz));
+        positions.push(parse_position(l.split_whitespace(), line)?);
     }
 
     let mut faces = Vec::with_capacity(face_count.min(plausible));
