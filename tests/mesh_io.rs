@@ -1,5 +1,7 @@
 //! Mesh readers, validation and writers (DESIGN.md §2 "Templates").
 
+mod common;
+
 use base64::Engine as _;
 use fauna::mesh::io::{
     glb_bytes, obj_string, read_mesh, read_mesh_bytes, write_glb, write_obj, GlbExtras, LoadedMesh,
@@ -8,7 +10,6 @@ use fauna::mesh::io::{
 use fauna::mesh::validate::{validate, MeshWarning};
 use fauna::mesh::{SurfaceMesh, Vec3};
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 /// Unit cube corners.
 const CORNERS: [[f64; 3]; 8] = [
@@ -452,44 +453,6 @@ fn floats(blob: &[u8], accessor: &gltf::Accessor) -> Vec<f32> {
         .collect()
 }
 
-/// Runs the Khronos glTF validator when it is available: `FAUNA_GLTF_VALIDATOR`
-/// names the script (it installs the npm package on first use), otherwise
-/// `../shared/tools/gltf-validate` is used if the package is already installed.
-fn khronos_validate(path: &Path) {
-    let script = match std::env::var_os("FAUNA_GLTF_VALIDATOR") {
-        Some(script) => PathBuf::from(script),
-        None => {
-            let script =
-                Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/tools/gltf-validate");
-            let package =
-                std::env::var("GLTF_VALIDATOR_DIR").unwrap_or("/tmp/gltf-validator".into());
-            let installed = Path::new(&package)
-                .join("node_modules/gltf-validator")
-                .is_dir();
-            if !(script.is_file() && installed) {
-                eprintln!(
-                    "skipping the Khronos glTF validator: set FAUNA_GLTF_VALIDATOR to its script"
-                );
-                return;
-            }
-            script
-        }
-    };
-    if Command::new("node").arg("--version").output().is_err() {
-        eprintln!("skipping the Khronos glTF validator: node is not installed");
-        return;
-    }
-    let out = Command::new(&script).arg(path).output().unwrap();
-    let report = String::from_utf8_lossy(&out.stdout);
-    eprintln!("{report}");
-    assert!(
-        out.status.success(),
-        "{report}{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(report.contains(": 0 errors, 0 warnings"), "{report}");
-}
-
 #[test]
 fn written_glb_reads_back_and_is_valid() {
     let mesh = octahedron();
@@ -582,7 +545,7 @@ fn written_glb_reads_back_and_is_valid() {
             assert_eq!(floats(blob, get("COLOR_0").unwrap()), colors.concat());
             assert_eq!(floats(blob, get("_STIFFNESS").unwrap()), stiffness);
         }
-        khronos_validate(&path);
+        common::khronos_validate(&path);
     }
 }
 

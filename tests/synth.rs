@@ -1,6 +1,8 @@
 //! The synthetic quadruped dataset: template quality, skeleton and skinning,
 //! poses, and the annotated views.
 
+mod common;
+
 use fauna::annotations::{Annotations, ClickTarget};
 use fauna::camera::CameraRecord;
 use fauna::mesh::topology::{edge_report, face_components};
@@ -726,6 +728,7 @@ fn write_dataset_writes_every_file() {
         ]
     );
     assert!(written.iter().all(|p| p.is_file()));
+    common::khronos_validate(&dir.path().join("template.glb"));
     let annotations = Annotations::load(&dir.path().join("annotations.json")).unwrap();
     assert_same_annotations(&annotations, &data.annotations);
     let gt_map: serde_json::Value =

@@ -1,8 +1,10 @@
 //! Shared helpers of the integration tests.
+#![allow(dead_code)] // each test binary uses a different subset
 
 use fauna::mesh::io::{read_mesh, ReadOptions};
 use fauna::mesh::SurfaceMesh;
 use std::path::{Path, PathBuf};
+use std::process::Command;
 use std::sync::OnceLock;
 
 /// `../shared/data` (or `$FAUNA_DATA`): the reference meshes, never committed.
@@ -63,3 +65,41 @@ pub const SUMNER: [&str; 3] = [
     "horse-poses/horse_ref.obj",
     "lion-poses/lion-reference.obj",
 ];
+
+/// Runs the Khronos glTF validator when it is available: `FAUNA_GLTF_VALIDATOR`
+/// names the script (it installs the npm package on first use), otherwise
+/// `../shared/tools/gltf-validate` is used if the package is already installed.
+pub fn khronos_validate(path: &Path) {
+    let script = match std::env::var_os("FAUNA_GLTF_VALIDATOR") {
+        Some(script) => PathBuf::from(script),
+        None => {
+            let script =
+                Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/tools/gltf-validate");
+            let package =
+                std::env::var("GLTF_VALIDATOR_DIR").unwrap_or("/tmp/gltf-validator".into());
+            let installed = Path::new(&package)
+                .join("node_modules/gltf-validator")
+                .is_dir();
+            if !(script.is_file() && installed) {
+                eprintln!(
+                    "skipping the Khronos glTF validator: set FAUNA_GLTF_VALIDATOR to its script"
+                );
+                return;
+            }
+            script
+        }
+    };
+    if Command::new("node").arg("--version").output().is_err() {
+        eprintln!("skipping the Khronos glTF validator: node is not installed");
+        return;
+    }
+    let out = Command::new(&script).arg(path).output().unwrap();
+    let report = String::from_utf8_lossy(&out.stdout);
+    eprintln!("{report}");
+    assert!(
+        out.status.success(),
+        "{report}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(report.contains(": 0 errors, 0 warnings"), "{report}");
+}
