@@ -49,27 +49,27 @@ struct SynthOptions {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Number of annotated images.
-    #[arg(long, default_value_t = 8)]
-    images: usize,
-    /// Clicks per image (at least 6).
-    #[arg(long, default_value_t = 30)]
-    clicks: usize,
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+    images: u32,
+    /// Clicks per image (at least 6: a weak-perspective camera has up to 8 unknowns).
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(6..=100_000))]
+    clicks: u32,
     /// Standard deviation of Gaussian pixel noise added to the clicks.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = non_negative)]
     noise_px: f64,
     /// Images showing the same pose from different views.
-    #[arg(long, default_value_t = 1)]
-    views_per_pose: usize,
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+    views_per_pose: u32,
 }
 
 impl SynthOptions {
     fn params(&self) -> SynthParams {
         SynthParams {
             seed: self.seed,
-            images: self.images,
-            clicks: self.clicks,
+            images: self.images as usize,
+            clicks: self.clicks as usize,
             noise_px: self.noise_px,
-            views_per_pose: self.views_per_pose,
+            views_per_pose: self.views_per_pose as usize,
         }
     }
 }
@@ -115,6 +115,13 @@ struct DemoArgs {
     /// Approximate number of tets.
     #[arg(long, default_value_t = 1500)]
     target_tets: usize,
+}
+
+fn non_negative(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
+        _ => Err(format!("{text:?} is not a finite number ≥ 0")),
+    }
 }
 
 pub fn run() -> ExitCode {

@@ -6,9 +6,9 @@
 //!
 //! 1. **Sizing.** Every surface vertex and face centre is a candidate sample;
 //!    its local thickness is the distance along the inward normal to the next
-//!    surface hit. The local spacing is `min(a, THIN_SPACING · thickness)`,
-//!    with `a` the bulk spacing, so thin legs, ears and tails get several
-//!    samples across.
+//!    surface hit. The local spacing is `min(a, THIN_SPACING · thickness)`
+//!    (clamped below), with `a` the bulk spacing, so thin legs, ears and
+//!    tails get several samples across.
 //! 2. **Points.** A Poisson-disk subset of the candidates on the surface
 //!    (finest first); one inner point per surface sample (half-way through a
 //!    thin part, else half a spacing deep: a boundary layer); and a
@@ -18,12 +18,19 @@
 //!    needed), **carved** by the generalised winding number of the original
 //!    surface at each tet's centroid (robust to holes and shells).
 //! 4. **Slivers.** A tet whose rest matrix D_j has condition number above
-//!    [`MAX_CONDITION`] is *fixed* when it lies inside or in a thin part (one
-//!    of its interior vertices is deleted, or a surface vertex is moved along
-//!    the surface, and the Delaunay redone); on the boundary of the bulk it is
-//!    *peeled* (removed), which costs a sliver of volume and no connectivity.
-//!    Then the largest face-connected component is kept.
-//! 5. The bulk spacing `a` is recalibrated until the tet count is near the target.
+//!    [`MAX_CONDITION`] is *peeled* (removed) when it is exposed on the
+//!    boundary and its removal keeps its neighbours face-connected — which
+//!    costs a sliver of volume and no connectivity. The *stuck* ones (inside,
+//!    or bridges in a thin part) get one vertex moved by a fraction of its
+//!    spacing (along the surface for a surface sample) and the Delaunay
+//!    redone; a move is kept only if its vertex ends up in fewer stuck
+//!    slivers. What is still stuck after [`SLIVER_ROUNDS`] is removed, and
+//!    the largest face-connected component kept; if that cut a part off, the
+//!    build is retried with other jitter (as the authors' pipeline retried
+//!    its mesher).
+//! 5. **Count.** The bulk spacing `a` is calibrated on cheap carved counts,
+//!    scaled by the fraction of tets the sliver stage kept in the last full
+//!    build, until the result is within 10% of the target.
 
 use super::TetMesh;
 use crate::mesh::bvh::TriangleBvh;
@@ -86,11 +93,13 @@ pub struct BuildReport {
     pub interior_samples: usize,
     /// Delaunay tets inside the surface, before sliver handling.
     pub carved_tets: usize,
-    /// Sample points deleted or moved to fix slivers.
+    /// Sample points moved to fix slivers.
     pub sliver_fixes: usize,
     pub peeled_slivers: usize,
     /// Tets dropped because they were not face-connected to the largest part.
     pub dropped_tets: usize,
+    /// Jitter seed of the kept build (the given seed unless a retry was needed).
+    pub seed: u64,
 }
 
 impl BuildReport {
@@ -264,6 +273,7 @@ fn build_from_samples(
         sliver_fixes: 0,
         peeled_slivers: 0,
         dropped_tets: 0,
+        seed,
     };
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     for _ in 0..SLIVER_ROUNDS {
