@@ -3,7 +3,11 @@
 //!
 //! Pixels follow `annotations.json`: origin at the top-left corner, y down.
 //! A proper rotation whose second row points down in the world expresses that
-//! with positive scales.
+//! with positive scales. [`fit`] fits the camera to clicks (DESIGN.md §3.2).
+
+pub mod fit;
+
+pub use fit::{fit_weak_perspective, CameraError, CameraFit, CameraFitOptions};
 
 use crate::mesh::Vec3;
 use nalgebra::{Matrix3, Rotation3};
