@@ -18,6 +18,7 @@
 
 pub mod annotations;
 pub mod camera;
+pub mod fit;
 pub mod fsutil;
 pub mod mesh;
 pub mod prepare;

@@ -1,5 +1,7 @@
 //! The `fauna` binary: exit codes, error messages and the files it writes.
 
+mod common;
+
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -73,6 +75,49 @@ fn bad_inputs_exit_1_with_a_message_naming_the_file() {
 }
 
 #[test]
+fn fit_refuses_a_missing_prior_and_bounded_modes_without_a_solver() {
+    let dir = tempfile::tempdir().unwrap();
+    let synth = dir.path().join("s");
+    assert!(
+        fauna(&["synth", "--out", synth.to_str().unwrap(), "--images", "2"])
+            .status
+            .success()
+    );
+    let template = synth.join("template.obj");
+    let annotations = synth.join("annotations.json");
+    let base = [
+        "fit",
+        "--template",
+        template.to_str().unwrap(),
+        "--annotations",
+        annotations.to_str().unwrap(),
+    ];
+    let out = dir.path().join("f");
+    let o = fauna(
+        &[
+            &base[..],
+            &["--mode", "prior", "--out", out.to_str().unwrap()],
+        ]
+        .concat(),
+    );
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("--prior"), "{}", stderr(&o));
+    let o = fauna(&[&base[..], &["--mode", "sideways"]].concat());
+    assert_eq!(o.status.code(), Some(2));
+    if !cfg!(feature = "sdp") {
+        let o = fauna(
+            &[
+                &base[..],
+                &["--mode", "proposed", "--out", out.to_str().unwrap()],
+            ]
+            .concat(),
+        );
+        assert_eq!(o.status.code(), Some(1));
+        assert!(stderr(&o).contains("--features sdp"), "{}", stderr(&o));
+    }
+}
+
+#[test]
 fn demo_writes_the_dataset_and_the_prepared_template_then_prepare_accepts_its_tets() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("demo");
@@ -105,7 +150,7 @@ fn demo_writes_the_dataset_and_the_prepared_template_then_prepare_accepts_its_te
             .is_file());
     }
 
-    let prepared = out.join("prepared");
+    let prepared = out.join("fit/prepared");
     let report = json(&prepared.join("report.json"));
     for key in [
         "surface_vertices",
@@ -131,6 +176,66 @@ fn demo_writes_the_dataset_and_the_prepared_template_then_prepare_accepts_its_te
         embedding["rows"].as_array().unwrap().len() as u64,
         report["surface_vertices"].as_u64().unwrap()
     );
+
+    // The fit's artefacts (DESIGN.md §2).
+    let fit = out.join("fit");
+    for image in annotations["images"].as_array().unwrap() {
+        let id = image["id"].as_str().unwrap();
+        for ext in ["glb", "obj", "tets.json"] {
+            assert!(
+                fit.join(format!("{id}.{ext}")).is_file(),
+                "{id}.{ext} missing"
+            );
+        }
+        common::khronos_validate(&fit.join(format!("{id}.glb")));
+    }
+    common::khronos_validate(&fit.join("stiffness.glb"));
+    let stiffness = json(&fit.join("stiffness.json"));
+    for key in [
+        "eps",
+        "tets",
+        "rest_vertices",
+        "s",
+        "bound",
+        "vertex_stiffness",
+    ] {
+        assert!(stiffness.get(key).is_some(), "stiffness.json lacks {key}");
+    }
+    assert_eq!(json(&fit.join("cameras.json")).as_array().unwrap().len(), 4);
+    let progress = std::fs::read_to_string(fit.join("progress.jsonl")).unwrap();
+    let record: serde_json::Value = serde_json::from_str(progress.lines().last().unwrap()).unwrap();
+    for key in [
+        "step",
+        "of",
+        "iterations",
+        "stop_reason",
+        "energy",
+        "reprojection_rmse_px",
+        "max_distortion",
+        "flipped_tets",
+        "stiffness",
+        "solver_status",
+        "seconds",
+    ] {
+        assert!(record.get(key).is_some(), "progress record lacks {key}");
+    }
+    let fit_report = json(&fit.join("report.json"));
+    for key in [
+        "mode",
+        "solver",
+        "params",
+        "images",
+        "surface_vertices",
+        "tets",
+        "seconds",
+        "energy",
+        "max_distortion",
+        "max_distortion_over_bound",
+        "flipped_tets",
+        "solver_statuses",
+    ] {
+        assert!(fit_report.get(key).is_some(), "fit report.json lacks {key}");
+    }
 
     // The written tet mesh can be given back with --tets.
     let again = dir.path().join("again");

@@ -1,9 +1,11 @@
 //! `fauna` subcommands. Exit codes: 0 success, 1 failure, 2 usage error.
 
 mod bench;
+mod fit;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
+use fauna::fit::Mode;
 use fauna::mesh::io::{read_mesh, ReadOptions};
 use fauna::prepare::{prepare, PrepareParams, PreparedTemplate};
 use fauna::synth::{generate, write_dataset, SynthParams};
@@ -27,7 +29,10 @@ enum Command {
     Synth(SynthArgs),
     /// Build the tet mesh and MLS embedding of a template (OBJ, OFF, PLY, glTF).
     Prepare(PrepareArgs),
-    /// Run the main job on the built-in synthetic animal: `synth`, then `prepare`.
+    /// Fit a template to annotated images (Algorithm 1) and write the deformed
+    /// meshes, stiffness, cameras, progress and report.
+    Fit(fit::FitArgs),
+    /// Run the main job on the built-in synthetic animal: `synth`, then `fit`.
     Demo(DemoArgs),
     /// Measure fauna's stages and print the figures.
     #[command(subcommand)]
@@ -86,23 +91,23 @@ struct PrepareArgs {
     options: PrepareOptions,
 }
 
-#[derive(Debug, Args)]
-struct PrepareOptions {
+#[derive(Debug, Clone, Args)]
+pub(crate) struct PrepareOptions {
     /// Approximate number of tets to build.
     #[arg(long, default_value_t = 1500, value_parser = clap::value_parser!(u64).range(50..=200_000))]
-    target_tets: u64,
+    pub(crate) target_tets: u64,
     /// Use this tet mesh instead of building one (TetGen .node/.ele or JSON {vertices, tets}).
     #[arg(long)]
-    tets: Option<PathBuf>,
+    pub(crate) tets: Option<PathBuf>,
     /// Seed of the tet mesher's sliver jitter.
     #[arg(long, default_value_t = 1)]
-    seed: u64,
+    pub(crate) seed: u64,
     /// Refuse mesh files larger than this many MiB.
     #[arg(long, default_value_t = 256)]
-    max_file_mb: u64,
+    pub(crate) max_file_mb: u64,
     /// Keep only the largest connected component of the template (renumbers vertices).
     #[arg(long)]
-    keep_largest_component: bool,
+    pub(crate) keep_largest_component: bool,
 }
 
 #[derive(Debug, Args)]
@@ -139,6 +144,7 @@ pub fn run() -> ExitCode {
     let result = match cli.command {
         Command::Synth(args) => synth(&args.out, &args.params).map(|_| ()),
         Command::Prepare(args) => run_prepare(&args.template, &args.out, &args.options).map(|_| ()),
+        Command::Fit(args) => fit::run(&args).map(|_| ()),
         Command::Demo(args) => demo(&args),
         Command::Bench(command) => bench::run(command),
     };
@@ -164,7 +170,11 @@ fn synth(out: &Path, options: &SynthOptions) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
-fn run_prepare(template: &Path, out: &Path, options: &PrepareOptions) -> Result<PreparedTemplate> {
+pub(crate) fn run_prepare(
+    template: &Path,
+    out: &Path,
+    options: &PrepareOptions,
+) -> Result<PreparedTemplate> {
     let read_options = ReadOptions {
         max_bytes: options.max_file_mb.saturating_mul(1 << 20),
         keep_largest_component: options.keep_largest_component,
@@ -201,22 +211,40 @@ fn run_prepare(template: &Path, out: &Path, options: &PrepareOptions) -> Result<
 fn demo(args: &DemoArgs) -> Result<()> {
     let synth_dir = args.out.join("synth");
     synth(&synth_dir, &args.params)?;
-    let options = PrepareOptions {
-        target_tets: args.target_tets as u64,
-        tets: None,
-        seed: args.params.seed,
-        max_file_mb: 256,
-        keep_largest_component: false,
+    let mode = if cfg!(feature = "sdp") {
+        Mode::Proposed
+    } else {
+        Mode::Unbounded
     };
-    run_prepare(
-        &synth_dir.join("template.obj"),
-        &args.out.join("prepared"),
-        &options,
-    )?;
+    let fit_args = fit::FitArgs::demo(
+        &synth_dir,
+        &args.out.join("fit"),
+        mode,
+        args.target_tets as u64,
+        args.params.seed,
+    );
+    let result = fit::run(&fit_args)?;
+    println!("\n{:<12} {:>10}", "image", "rmse (px)");
+    for image in &result.images {
+        println!("{:<12} {:>10.3}", image.id, image.reprojection_rmse_px);
+    }
+    if let Some(last) = result.records.last() {
+        println!(
+            "energy {:.4}, max distortion {:.3} ({:.3} of its bound), {} flipped tets, {:.1} s",
+            last.energy.total,
+            last.max_distortion,
+            last.max_distortion_over_bound,
+            last.flipped_tets,
+            result.seconds
+        );
+    }
+    if !cfg!(feature = "sdp") {
+        println!("\nmode `unbounded`: the bounded modes need the exact solver, `cargo run --release --features sdp -- demo` (needs libopenblas-dev, libgfortran-12-dev)");
+    }
     println!(
-        "demo: synthetic animal in {}, prepared template in {}",
+        "demo: synthetic animal in {}, fit ({mode}) in {}",
         synth_dir.display(),
-        args.out.join("prepared").display()
+        args.out.join("fit").display()
     );
     Ok(())
 }

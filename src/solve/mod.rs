@@ -21,8 +21,9 @@
 
 pub mod unbounded;
 
-use crate::tet::deform::DeformationGradient;
 use crate::mesh::Vec3;
+use crate::tet::deform::DeformationGradient;
+use crate::tet::embed::{apply_row, MlsRow};
 use nalgebra::{Matrix2x3, Matrix3, Vector2};
 use thiserror::Error;
 
@@ -49,7 +50,7 @@ pub struct ImageTerm {
     /// The tet vertex whose depth is pinned, and dᵢ, its depth along `view`.
     pub pin: (u32, f64),
     /// Clicks: the MLS row α_ik over the tet vertices and the target p_ik.
-    pub clicks: Vec<(Vec<(u32, f64)>, Vector2<f64>)>,
+    pub clicks: Vec<(MlsRow, Vector2<f64>)>,
     /// R_ij, one proper rotation per tet.
     pub rotations: Vec<Matrix3<f64>>,
 }
@@ -107,7 +108,11 @@ pub enum SolveError {
 pub trait ConvexSolver {
     /// Solves `problem`; `start` (U_i per image) is the current iterate, a
     /// warm start for solvers that can use one.
-    fn solve(&mut self, problem: &ConvexProblem, start: &[Vec<Vec3>]) -> Result<ConvexSolution, SolveError>;
+    fn solve(
+        &mut self,
+        problem: &ConvexProblem,
+        start: &[Vec<Vec3>],
+    ) -> Result<ConvexSolution, SolveError>;
 }
 
 impl ConvexProblem<'_> {
@@ -123,14 +128,16 @@ impl ConvexProblem<'_> {
                 .clicks
                 .iter()
                 .map(|(row, target)| {
-                    let x = row.iter().fold(Vec3::zeros(), |acc, &(k, a)| acc + u[k as usize] * a);
+                    let x = apply_row(row, u);
                     (image.projection * x + image.translation - target).norm_squared()
                 })
                 .sum::<f64>();
         }
         let (deform, position) = (deform / n, position / n);
         let (stiffness, eta) = match (&self.bounds, bounds) {
-            (Bounds::Learned { eps, eta }, Some(c)) => (c.iter().map(|c| (c - 1.0 - eps).max(0.0)).sum(), *eta),
+            (Bounds::Learned { eps, eta }, Some(c)) => {
+                (c.iter().map(|c| (c - 1.0 - eps).max(0.0)).sum(), *eta)
+            }
             _ => (0.0, 0.0),
         };
         Energy {

@@ -17,9 +17,15 @@ use std::time::Instant;
 pub struct LeastSquaresSolver;
 
 impl ConvexSolver for LeastSquaresSolver {
-    fn solve(&mut self, problem: &ConvexProblem, _start: &[Vec<Vec3>]) -> Result<ConvexSolution, SolveError> {
+    fn solve(
+        &mut self,
+        problem: &ConvexProblem,
+        _start: &[Vec<Vec3>],
+    ) -> Result<ConvexSolution, SolveError> {
         if problem.bounds != Bounds::None {
-            return Err(SolveError::Unsupported("distortion bounds (use --solver sdp)"));
+            return Err(SolveError::Unsupported(
+                "distortion bounds (use --solver sdp)",
+            ));
         }
         let start = Instant::now();
         let laplacian = arap_normal_matrix(problem.gradient);
@@ -103,7 +109,11 @@ fn solve_image(
     for r in 0..3 {
         b[(3 * pin + r, 0)] += image.view[r] * depth;
         for s in 0..3 {
-            h.push(Triplet::new(3 * pin + r, 3 * pin + s, image.view[r] * image.view[s]));
+            h.push(Triplet::new(
+                3 * pin + r,
+                3 * pin + s,
+                image.view[r] * image.view[s],
+            ));
         }
     }
     let matrix = SparseColMat::<usize, f64>::try_new_from_triplets(3 * n, 3 * n, &h)
@@ -112,7 +122,9 @@ fn solve_image(
         .sp_cholesky(Side::Lower)
         .map_err(|e| SolveError::Singular(format!("{e:?}")))?;
     let x = llt.solve(&b);
-    let u: Vec<Vec3> = (0..n).map(|k| Vec3::new(x[(3 * k, 0)], x[(3 * k + 1, 0)], x[(3 * k + 2, 0)])).collect();
+    let u: Vec<Vec3> = (0..n)
+        .map(|k| Vec3::new(x[(3 * k, 0)], x[(3 * k + 1, 0)], x[(3 * k + 2, 0)]))
+        .collect();
     if u.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
         return Err(SolveError::Singular("the solution is not finite".into()));
     }
@@ -135,7 +147,11 @@ mod tests {
         let mesh = cube();
         let gradient = DeformationGradient::new(&mesh).unwrap();
         let rotation = *Rotation3::from_euler_angles(0.3, 0.5, -0.2).matrix();
-        let moved: Vec<Vec3> = mesh.vertices.iter().map(|v| rotation * v + Vec3::new(0.1, 0.2, 0.3)).collect();
+        let moved: Vec<Vec3> = mesh
+            .vertices
+            .iter()
+            .map(|v| rotation * v + Vec3::new(0.1, 0.2, 0.3))
+            .collect();
         let camera = *Rotation3::from_euler_angles(-0.4, 0.2, 0.9).matrix();
         let (projection, view) = orthographic(&camera);
         let translation = Vector2::new(0.5, -0.25);
@@ -156,7 +172,9 @@ mod tests {
             lambda: 10.0,
             bounds: Bounds::None,
         };
-        let solution = LeastSquaresSolver.solve(&problem, &[mesh.vertices.clone()]).unwrap();
+        let solution = LeastSquaresSolver
+            .solve(&problem, std::slice::from_ref(&mesh.vertices))
+            .unwrap();
         let u = &solution.vertices[0];
         assert!(u.iter().zip(&moved).all(|(a, b)| (a - b).norm() < 1e-9));
         assert!(problem.energy(&solution.vertices, None).total < 1e-18);
@@ -212,6 +230,9 @@ mod tests {
             lambda: 10.0,
             bounds: Bounds::Fixed(vec![1.1; mesh.tets.len()]),
         };
-        assert!(matches!(LeastSquaresSolver.solve(&problem, &[]), Err(SolveError::Unsupported(_))));
+        assert!(matches!(
+            LeastSquaresSolver.solve(&problem, &[]),
+            Err(SolveError::Unsupported(_))
+        ));
     }
 }

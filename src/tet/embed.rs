@@ -38,23 +38,26 @@ pub enum EmbedError {
     Degenerate(usize),
 }
 
+/// The MLS coordinates of one surface point: (tet vertex, coefficient) pairs.
+pub type MlsRow = Vec<(u32, f64)>;
+
 /// Sparse MLS coordinates: one row of (tet vertex, coefficient) per surface vertex.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Embedding {
     pub tet_vertices: usize,
-    pub rows: Vec<Vec<(u32, f64)>>,
+    pub rows: Vec<MlsRow>,
 }
 
 impl Embedding {
     /// Surface positions x = U α for deformed tet vertices `u`.
     pub fn apply(&self, u: &[Vec3]) -> Vec<Vec3> {
-        self.rows.iter().map(|row| combine(row, u)).collect()
+        self.rows.iter().map(|row| apply_row(row, u)).collect()
     }
 
     /// Coefficients of the surface point on `face` at barycentric `bary`:
     /// the barycentric blend of its corners' rows, so the point moves with
     /// the deformed (piecewise-linear) output surface.
-    pub fn surface_point(&self, face: [u32; 3], bary: [f64; 3]) -> Vec<(u32, f64)> {
+    pub fn surface_point(&self, face: [u32; 3], bary: [f64; 3]) -> MlsRow {
         let mut blend: HashMap<u32, f64> = HashMap::new();
         for (corner, b) in face.iter().zip(bary) {
             for &(k, a) in &self.rows[*corner as usize] {
@@ -86,7 +89,8 @@ impl Embedding {
     }
 }
 
-fn combine(row: &[(u32, f64)], u: &[Vec3]) -> Vec3 {
+/// The point x = U α of one MLS row for tet vertices `u`.
+pub fn apply_row(row: &[(u32, f64)], u: &[Vec3]) -> Vec3 {
     row.iter()
         .fold(Vec3::zeros(), |acc, &(k, a)| acc + u[k as usize] * a)
 }
@@ -339,7 +343,7 @@ mod tests {
         let bary = [0.2, 0.3, 0.5];
         let row = e.surface_point(surface.faces[3], bary);
         let expected = surface.surface_point(3, bary);
-        assert!((combine(&row, &tets.vertices) - expected).norm() < 1e-12);
+        assert!((apply_row(&row, &tets.vertices) - expected).norm() < 1e-12);
     }
 
     #[test]

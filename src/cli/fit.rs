@@ -1,0 +1,201 @@
+//! `fauna fit`: Algorithm 1 on a template and its annotated images.
+
+use super::{run_prepare, PrepareOptions};
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use fauna::annotations::Annotations;
+use fauna::fit::output::{write_fit, StiffnessFile};
+use fauna::fit::{fit, FitJob, FitParams, FitResult, Mode};
+use fauna::solve::unbounded::LeastSquaresSolver;
+use fauna::solve::ConvexSolver;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+#[derive(Debug, Args)]
+pub struct FitArgs {
+    /// Template surface mesh (.obj, .off, .ply, .gltf, .glb).
+    #[arg(long)]
+    template: PathBuf,
+    /// annotations.json (DESIGN.md §2).
+    #[arg(long)]
+    annotations: PathBuf,
+    /// unbounded | uniform | proposed | prior.
+    #[arg(long)]
+    mode: Mode,
+    /// stiffness.json of an earlier `proposed` fit on the same template (mode `prior`).
+    #[arg(long)]
+    prior: Option<PathBuf>,
+    /// The convex solver of the bounded modes: `sdp` (Clarabel, needs --features sdp).
+    #[arg(long, default_value = "sdp")]
+    solver: String,
+    /// Output directory.
+    #[arg(long, default_value = "fauna-fit")]
+    out: PathBuf,
+    /// A directory written by `fauna prepare`: reuse its tetmesh.json.
+    #[arg(long)]
+    prepared: Option<PathBuf>,
+    /// ε, the global non-rigidity.
+    #[arg(long, default_value_t = 0.01)]
+    eps: f64,
+    /// λ, the weight of the clicks.
+    #[arg(long, default_value_t = 10.0)]
+    lambda: f64,
+    #[arg(long, default_value_t = 0.5)]
+    eta_max: f64,
+    #[arg(long, default_value_t = 0.05)]
+    eta_min: f64,
+    /// Steps of the schedule.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    steps: u32,
+    /// Outer iterations per step.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    max_iter: u32,
+    /// Force square pixels (αx = αy).
+    #[arg(long)]
+    square_pixels: bool,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+    #[command(flatten)]
+    prepare: PrepareOptions,
+}
+
+impl FitArgs {
+    /// The demo's fit of the synthetic dataset in `synth`.
+    pub fn demo(synth: &Path, out: &Path, mode: Mode, target_tets: u64, seed: u64) -> FitArgs {
+        FitArgs {
+            template: synth.join("template.obj"),
+            annotations: synth.join("annotations.json"),
+            mode,
+            prior: None,
+            solver: "sdp".into(),
+            out: out.to_owned(),
+            prepared: None,
+            eps: 0.01,
+            lambda: 10.0,
+            eta_max: 0.5,
+            eta_min: 0.05,
+            steps: 10,
+            max_iter: 10,
+            square_pixels: false,
+            quiet: false,
+            prepare: PrepareOptions {
+                target_tets,
+                tets: None,
+                seed,
+                max_file_mb: 256,
+                keep_largest_component: false,
+            },
+        }
+    }
+
+    fn params(&self) -> Result<FitParams> {
+        for (name, value) in [
+            ("--eps", self.eps),
+            ("--lambda", self.lambda),
+            ("--eta-max", self.eta_max),
+            ("--eta-min", self.eta_min),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                bail!("{name} must be a positive number, got {value}");
+            }
+        }
+        Ok(FitParams {
+            eps: self.eps,
+            lambda: self.lambda,
+            eta_max: self.eta_max,
+            eta_min: self.eta_min,
+            steps: self.steps as usize,
+            max_iter: self.max_iter as usize,
+            square_pixels: self.square_pixels,
+            ..FitParams::default()
+        })
+    }
+}
+
+/// The solver for `mode`, and its name for the report.
+fn solver(mode: Mode, name: &str) -> Result<(Box<dyn ConvexSolver>, String)> {
+    if mode == Mode::Unbounded {
+        return Ok((Box::new(LeastSquaresSolver), "sparse-cholesky".into()));
+    }
+    match name {
+        #[cfg(feature = "sdp")]
+        "sdp" => Ok((Box::new(fauna::solve::sdp::ClarabelSolver::default()), "sdp".into())),
+        #[cfg(not(feature = "sdp"))]
+        "sdp" => bail!(
+            "mode `{mode}` needs the exact solver: build with `--features sdp` (needs libopenblas-dev and libgfortran-12-dev)"
+        ),
+        other => bail!("unknown solver {other:?}: expected sdp"),
+    }
+}
+
+pub fn run(args: &FitArgs) -> Result<FitResult> {
+    let params = args.params()?;
+    match (&args.prior, args.mode) {
+        (Some(_), Mode::Prior) | (None, Mode::Unbounded | Mode::Uniform | Mode::Proposed) => {}
+        (Some(_), mode) => bail!("--prior is only used with --mode prior (not {mode})"),
+        (None, Mode::Prior) => bail!("--mode prior needs --prior stiffness.json"),
+    }
+    let (mut solver, solver_name) = solver(args.mode, &args.solver)?;
+    let annotations = Annotations::load(&args.annotations)
+        .with_context(|| format!("reading {}", args.annotations.display()))?;
+    let mut prepare = PrepareOptions {
+        tets: args.prepare.tets.clone(),
+        ..args.prepare.clone()
+    };
+    if let Some(dir) = &args.prepared {
+        prepare.tets = Some(dir.join("tetmesh.json"));
+    }
+    let template = run_prepare(&args.template, &args.out.join("prepared"), &prepare)?;
+    let prior = match &args.prior {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let file: StiffnessFile = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a stiffness.json", path.display()))?;
+            Some(
+                file.prior_for(&template)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,
+            )
+        }
+        None => None,
+    };
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(params.steps as u64)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} step {pos}/{len} {msg}").expect("a valid template"),
+    );
+    let cancel = AtomicBool::new(false);
+    let mut report_step = |r: &fauna::fit::ProgressRecord| {
+        bar.set_position(r.step as u64);
+        bar.set_message(format!(
+            "{} iterations, energy {:.4}, max distortion {:.3}, {}",
+            r.iterations, r.energy.total, r.max_distortion, r.solver_status
+        ));
+    };
+    let job = FitJob {
+        template: &template,
+        annotations: &annotations,
+        mode: args.mode,
+        prior: prior.as_deref(),
+        params: &params,
+    };
+    let result = fit(&job, solver.as_mut(), &mut report_step, &cancel)?;
+    bar.finish_and_clear();
+    let files = write_fit(&args.out, &template, &result, &solver_name)
+        .with_context(|| format!("writing into {}", args.out.display()))?;
+    println!(
+        "fit ({}, {solver_name}): {} images, energy {:.4}, {:.1} s; wrote {} files to {}",
+        args.mode,
+        result.images.len(),
+        result.energy.total,
+        result.seconds,
+        files.len(),
+        args.out.display()
+    );
+    Ok(result)
+}

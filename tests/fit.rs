@@ -1,0 +1,336 @@
+//! Algorithm 1 end to end on the synthetic animal (small tet meshes).
+
+#![cfg(feature = "tetgen")]
+
+use fauna::annotations::{AnnotatedImage, Annotations, Click, ClickTarget};
+use fauna::fit::{fit, FitError, FitJob, FitParams, FitResult, Mode, ProgressRecord};
+use fauna::mesh::{SurfaceMesh, Vec3};
+use fauna::prepare::{prepare, PrepareParams, PreparedTemplate};
+use fauna::solve::unbounded::LeastSquaresSolver;
+use fauna::solve::ConvexSolver;
+use fauna::synth::views::look_at;
+use fauna::synth::{generate, SynthDataset, SynthParams};
+use nalgebra::Rotation3;
+use std::sync::atomic::AtomicBool;
+use std::sync::OnceLock;
+
+fn dataset() -> &'static (SynthDataset, PreparedTemplate) {
+    static DATA: OnceLock<(SynthDataset, PreparedTemplate)> = OnceLock::new();
+    DATA.get_or_init(|| {
+        let data = generate(&SynthParams {
+            images: 6,
+            clicks: 40,
+            ..SynthParams::default()
+        })
+        .unwrap();
+        let params = PrepareParams {
+            target_tets: 300,
+            ..PrepareParams::default()
+        };
+        let prepared = prepare(&data.template.mesh, None, &params, Vec::new()).unwrap();
+        (data, prepared)
+    })
+}
+
+/// Clicks on every 40th vertex of `posed`, seen by weak-perspective views.
+fn annotate(posed: &[SurfaceMesh]) -> Annotations {
+    let images = posed
+        .iter()
+        .enumerate()
+        .map(|(i, mesh)| {
+            let camera = look_at(mesh, 40.0 + 70.0 * i as f64, 15.0);
+            AnnotatedImage {
+                id: format!("view-{i}"),
+                width: Some(640),
+                height: Some(480),
+                clicks: (0..mesh.positions.len())
+                    .step_by(40)
+                    .map(|v| {
+                        let [x, y] = camera.project(&mesh.positions[v]);
+                        Click {
+                            target: ClickTarget::Vertex(v as u32),
+                            x,
+                            y,
+                        }
+                    })
+                    .collect(),
+            }
+        })
+        .collect();
+    Annotations { version: 1, images }
+}
+
+fn run(
+    template: &PreparedTemplate,
+    annotations: &Annotations,
+    mode: Mode,
+    prior: Option<&[f64]>,
+    params: &FitParams,
+    solver: &mut dyn ConvexSolver,
+) -> Result<(FitResult, Vec<ProgressRecord>), FitError> {
+    let mut records = Vec::new();
+    let job = FitJob {
+        template,
+        annotations,
+        mode,
+        prior,
+        params,
+    };
+    let result = fit(
+        &job,
+        solver,
+        &mut |r| records.push(r.clone()),
+        &AtomicBool::new(false),
+    )?;
+    Ok((result, records))
+}
+
+fn rigid_copies(template: &SurfaceMesh, count: usize) -> Vec<SurfaceMesh> {
+    (0..count)
+        .map(|i| {
+            let r = Rotation3::from_euler_angles(0.1 * i as f64, 0.3, -0.2);
+            template.map_positions(|p| r * p + Vec3::new(0.5, -0.2, 0.1 * i as f64))
+        })
+        .collect()
+}
+
+#[test]
+fn unbounded_fit_of_a_rigid_truth_is_exact_and_undistorted() {
+    let (data, template) = dataset();
+    let annotations = annotate(&rigid_copies(&data.template.mesh, 2));
+    let params = FitParams::default();
+    let (result, records) = run(
+        template,
+        &annotations,
+        Mode::Unbounded,
+        None,
+        &params,
+        &mut LeastSquaresSolver,
+    )
+    .unwrap();
+    assert_eq!(records.len(), 1);
+    for image in &result.images {
+        assert!(
+            image.reprojection_rmse_px < 1e-3,
+            "{}: {}",
+            image.id,
+            image.reprojection_rmse_px
+        );
+    }
+    let last = &records[0];
+    assert!(last.max_distortion <= 1.0 + 1e-4, "{}", last.max_distortion);
+    assert_eq!(last.flipped_tets, 0);
+    // the fitted cameras reproduce the clicks in pixels
+    for (image, annotated) in result.images.iter().zip(&annotations.images) {
+        for click in &annotated.clicks {
+            let ClickTarget::Vertex(v) = click.target else {
+                unreachable!()
+            };
+            let [x, y] = image.camera.project(&image.surface[v as usize]);
+            assert!((x - click.x).abs() < 1e-2 && (y - click.y).abs() < 1e-2);
+        }
+    }
+}
+
+#[test]
+fn unbounded_fit_follows_an_articulated_pose() {
+    let (data, template) = dataset();
+    let posed: Vec<SurfaceMesh> = data.poses.iter().take(2).map(|p| p.mesh.clone()).collect();
+    let annotations = annotate(&posed);
+    let (result, records) = run(
+        template,
+        &annotations,
+        Mode::Unbounded,
+        None,
+        &FitParams::default(),
+        &mut LeastSquaresSolver,
+    )
+    .unwrap();
+    let diagonal = data.template.mesh.bounding_box().unwrap().diagonal();
+    for image in &result.images {
+        assert!(
+            image.reprojection_rmse_px < 3.0,
+            "{}: {} px",
+            image.id,
+            image.reprojection_rmse_px
+        );
+    }
+    assert!(records[0].energy.total.is_finite());
+    // the surface moved towards the pose: clicked vertices reproject near their clicks
+    assert!(result.images[0]
+        .surface
+        .iter()
+        .all(|p| p.iter().all(|c| c.is_finite())));
+    assert!(diagonal > 0.0);
+}
+
+#[test]
+fn bad_annotations_are_errors_naming_the_image() {
+    let (data, template) = dataset();
+    let good = annotate(&rigid_copies(&data.template.mesh, 1));
+    let params = FitParams::default();
+    let mut few = good.clone();
+    few.images[0].clicks.truncate(5);
+    let mut out_of_range = good.clone();
+    out_of_range.images[0].clicks[0].target = ClickTarget::Vertex(10_000_000);
+    let mut bad_bary = good.clone();
+    bad_bary.images[0].clicks[1].target = ClickTarget::Face {
+        face: 0,
+        bary: [0.5, 0.5, 0.5],
+    };
+    for (case, annotations) in [("few", few), ("range", out_of_range), ("bary", bad_bary)] {
+        let err = run(
+            template,
+            &annotations,
+            Mode::Unbounded,
+            None,
+            &params,
+            &mut LeastSquaresSolver,
+        )
+        .unwrap_err();
+        let text = err.to_string();
+        assert!(matches!(err, FitError::Annotations(_)), "{case}: {text}");
+        assert!(text.contains("view-0"), "{case}: {text}");
+    }
+}
+
+#[test]
+fn a_prior_of_the_wrong_size_and_a_missing_prior_are_errors() {
+    let (data, template) = dataset();
+    let annotations = annotate(&rigid_copies(&data.template.mesh, 1));
+    let params = FitParams::default();
+    let wrong = vec![1.1; template.tets.tets.len() + 1];
+    let err = run(
+        template,
+        &annotations,
+        Mode::Prior,
+        Some(&wrong),
+        &params,
+        &mut LeastSquaresSolver,
+    )
+    .unwrap_err();
+    assert!(matches!(err, FitError::PriorMismatch { .. }), "{err}");
+    let err = run(
+        template,
+        &annotations,
+        Mode::Prior,
+        None,
+        &params,
+        &mut LeastSquaresSolver,
+    )
+    .unwrap_err();
+    assert!(matches!(err, FitError::MissingPrior), "{err}");
+}
+
+#[cfg(feature = "sdp")]
+mod bounded {
+    use super::*;
+    use fauna::solve::sdp::ClarabelSolver;
+    use fauna::tet::deform::DeformationGradient;
+
+    /// max(σmax, 1/σmin) / c_j over all images and tets, and the flips.
+    fn worst_distortion(template: &PreparedTemplate, result: &FitResult) -> (f64, usize) {
+        let gradient = DeformationGradient::new(&template.tets).unwrap();
+        let mut worst: f64 = 0.0;
+        let mut flips = 0;
+        for image in &result.images {
+            for (j, a) in gradient.apply(&image.tet_vertices).iter().enumerate() {
+                let s = a.singular_values();
+                flips += (a.determinant() <= 0.0) as usize;
+                worst = worst.max(s.max().max(1.0 / s.min()) / result.bounds[j]);
+            }
+        }
+        (worst, flips)
+    }
+
+    fn quick() -> FitParams {
+        FitParams {
+            steps: 4,
+            max_iter: 4,
+            ..FitParams::default()
+        }
+    }
+
+    #[test]
+    fn rigid_truth_is_fitted_in_every_bounded_mode() {
+        let (data, template) = dataset();
+        let annotations = annotate(&rigid_copies(&data.template.mesh, 2));
+        let prior = vec![1.2; template.tets.tets.len()];
+        for mode in [Mode::Uniform, Mode::Proposed, Mode::Prior] {
+            let (result, records) = run(
+                template,
+                &annotations,
+                mode,
+                Some(&prior),
+                &quick(),
+                &mut ClarabelSolver::default(),
+            )
+            .unwrap();
+            for image in &result.images {
+                assert!(
+                    image.reprojection_rmse_px < 1e-3,
+                    "{mode} {}: {}",
+                    image.id,
+                    image.reprojection_rmse_px
+                );
+            }
+            let last = records.last().unwrap();
+            assert!(
+                last.max_distortion <= 1.0 + 1e-4,
+                "{mode}: {}",
+                last.max_distortion
+            );
+        }
+    }
+
+    #[test]
+    fn bounds_hold_and_nothing_flips_on_articulated_poses() {
+        let (data, template) = dataset();
+        let posed: Vec<SurfaceMesh> = data.poses.iter().take(3).map(|p| p.mesh.clone()).collect();
+        let annotations = annotate(&posed);
+        for mode in [Mode::Uniform, Mode::Proposed] {
+            let (result, _) = run(
+                template,
+                &annotations,
+                mode,
+                None,
+                &quick(),
+                &mut ClarabelSolver::default(),
+            )
+            .unwrap();
+            let (worst, flips) = worst_distortion(template, &result);
+            assert!(worst <= 1.0 + 1e-4, "{mode}: distortion over bound {worst}");
+            assert_eq!(flips, 0, "{mode}");
+        }
+    }
+
+    #[test]
+    fn a_prior_gives_the_prior_bounds() {
+        let (data, template) = dataset();
+        let posed: Vec<SurfaceMesh> = data.poses.iter().take(2).map(|p| p.mesh.clone()).collect();
+        let (learned, _) = run(
+            template,
+            &annotate(&posed),
+            Mode::Proposed,
+            None,
+            &quick(),
+            &mut ClarabelSolver::default(),
+        )
+        .unwrap();
+        let new_image = annotate(&[data.poses[2].mesh.clone()]);
+        let (fitted, _) = run(
+            template,
+            &new_image,
+            Mode::Prior,
+            Some(&learned.bounds),
+            &quick(),
+            &mut ClarabelSolver::default(),
+        )
+        .unwrap();
+        for (a, b) in fitted.bounds.iter().zip(&learned.bounds) {
+            assert!((a - b.max(1.01)).abs() < 1e-9, "{a} vs {b}");
+        }
+        let (worst, flips) = worst_distortion(template, &fitted);
+        assert!(worst <= 1.0 + 1e-4 && flips == 0);
+    }
+}
