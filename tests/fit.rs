@@ -305,6 +305,53 @@ mod bounded {
     }
 
     #[test]
+    fn learned_stiffness_goes_to_the_joints() {
+        let (data, template) = dataset();
+        let posed: Vec<SurfaceMesh> = data.poses.iter().take(6).map(|p| p.mesh.clone()).collect();
+        let (result, _) = run(
+            template,
+            &annotate(&posed),
+            Mode::Proposed,
+            None,
+            &quick(),
+            &mut ClarabelSolver::default(),
+        )
+        .unwrap();
+        // a tet is at a joint when its centroid's nearest template vertex is
+        // within a joint's influence (joints.json)
+        let joints = fauna::synth::joints_json(&data.template);
+        let mut at_joint = vec![false; data.template.mesh.positions.len()];
+        for joint in joints["joints"].as_array().unwrap() {
+            for v in joint["influence"].as_array().unwrap() {
+                at_joint[v.as_u64().unwrap() as usize] = true;
+            }
+        }
+        let grid = fauna::spatial::PointGrid::from_points(&data.template.mesh.positions, 0.05);
+        let s = result.stiffness();
+        let (mut joint, mut rest) = (Vec::new(), Vec::new());
+        for (j, tet) in template.tets.tets.iter().enumerate() {
+            let c = tet
+                .iter()
+                .map(|&v| template.tets.vertices[v as usize])
+                .sum::<Vec3>()
+                / 4.0;
+            if at_joint[grid.nearest(&c).unwrap()] {
+                joint.push(s[j])
+            } else {
+                rest.push(s[j])
+            }
+        }
+        let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len().max(1) as f64;
+        assert!(!joint.is_empty() && !rest.is_empty());
+        assert!(
+            mean(&joint) >= 3.0 * mean(&rest),
+            "joints {} vs rest {}",
+            mean(&joint),
+            mean(&rest)
+        );
+    }
+
+    #[test]
     fn a_prior_gives_the_prior_bounds() {
         let (data, template) = dataset();
         let posed: Vec<SurfaceMesh> = data.poses.iter().take(2).map(|p| p.mesh.clone()).collect();

@@ -2,11 +2,13 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
+use fauna::fit::{fit, FitJob, FitParams, Mode};
 use fauna::mesh::io::{read_mesh, ReadOptions};
 use fauna::mesh::SurfaceMesh;
 use fauna::prepare::{prepare, PrepareParams};
 use fauna::synth::{generate, SynthParams};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 #[derive(Debug, Subcommand)]
@@ -14,6 +16,28 @@ pub enum BenchCommand {
     /// Time `prepare` (tet mesh + MLS embedding) on the synthetic template and
     /// on the Sumner cat reference mesh when the data directory has it.
     Prepare(PrepareBench),
+    /// Time a fit of the synthetic animal: wall time, peak memory, and the
+    /// convex solves (count, iterations, seconds each).
+    Fit(FitBench),
+}
+
+#[derive(Debug, Args)]
+pub struct FitBench {
+    /// Annotated synthetic images.
+    #[arg(long, default_value_t = 1)]
+    images: usize,
+    /// `prior` uses a constant prior bound of 1.3 on every tet.
+    #[arg(long, default_value = "prior")]
+    mode: Mode,
+    #[arg(long, default_value_t = 1500)]
+    target_tets: usize,
+    #[arg(long, default_value_t = 10)]
+    steps: usize,
+    #[arg(long, default_value_t = 10)]
+    max_iter: usize,
+    /// The convex solver of the bounded modes.
+    #[arg(long, default_value = "sdp")]
+    solver: String,
 }
 
 #[derive(Debug, Args)]
@@ -31,6 +55,7 @@ pub struct PrepareBench {
 pub fn run(command: BenchCommand) -> Result<()> {
     match command {
         BenchCommand::Prepare(args) => bench_prepare(&args),
+        BenchCommand::Fit(args) => bench_fit(&args),
     }
 }
 
@@ -72,6 +97,69 @@ fn bench_prepare(args: &PrepareBench) -> Result<()> {
         );
     }
     Ok(())
+}
+
+fn bench_fit(args: &FitBench) -> Result<()> {
+    let data = generate(&SynthParams {
+        images: args.images,
+        ..SynthParams::default()
+    })?;
+    let params = PrepareParams {
+        target_tets: args.target_tets,
+        ..PrepareParams::default()
+    };
+    let template = prepare(&data.template.mesh, None, &params, Vec::new())?;
+    let prior = vec![1.3; template.tets.tets.len()];
+    let fit_params = FitParams {
+        steps: args.steps,
+        max_iter: args.max_iter,
+        ..FitParams::default()
+    };
+    let job = FitJob {
+        template: &template,
+        annotations: &data.annotations,
+        mode: args.mode,
+        prior: (args.mode == Mode::Prior).then_some(&prior[..]),
+        params: &fit_params,
+    };
+    let (mut solver, name) = super::fit::solver(args.mode, &args.solver)?;
+    let start = Instant::now();
+    let result = fit(
+        &job,
+        solver.as_mut(),
+        &mut |r| {
+            eprintln!(
+                "step {}/{}: {} iterations, {:.1} s, {}",
+                r.step, r.of, r.iterations, r.seconds, r.solver_status
+            )
+        },
+        &AtomicBool::new(false),
+    )?;
+    let wall = start.elapsed().as_secs_f64();
+    let solves = &result.solves;
+    let seconds: Vec<f64> = solves.iter().map(|s| s.seconds).collect();
+    let iterations: Vec<usize> = solves.iter().map(|s| s.iterations).collect();
+    println!(
+        "fit {} × {} tets, mode {}, solver {name}: {:.1} s wall, peak memory {}, {} solves, {:.2} s per solve (max {:.2}), {:.1} solver iterations per solve (max {})",
+        args.images,
+        template.tets.tets.len(),
+        args.mode,
+        wall,
+        peak_memory().map_or("unknown".into(), |kb| format!("{:.0} MB", kb as f64 / 1024.0)),
+        solves.len(),
+        seconds.iter().sum::<f64>() / seconds.len().max(1) as f64,
+        seconds.iter().copied().fold(0.0, f64::max),
+        iterations.iter().sum::<usize>() as f64 / iterations.len().max(1) as f64,
+        iterations.iter().copied().max().unwrap_or(0),
+    );
+    Ok(())
+}
+
+/// Peak resident memory of this process in KiB (Linux `VmHWM`).
+fn peak_memory() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
 }
 
 /// The Sumner cat reference mesh, unpacked from the data directory's archive

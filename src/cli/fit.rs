@@ -115,7 +115,7 @@ impl FitArgs {
 }
 
 /// The solver for `mode`, and its name for the report.
-fn solver(mode: Mode, name: &str) -> Result<(Box<dyn ConvexSolver>, String)> {
+pub fn solver(mode: Mode, name: &str) -> Result<(Box<dyn ConvexSolver>, String)> {
     if mode == Mode::Unbounded {
         return Ok((Box::new(LeastSquaresSolver), "sparse-cholesky".into()));
     }

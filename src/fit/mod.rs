@@ -160,6 +160,16 @@ pub struct FitResult {
     pub records: Vec<ProgressRecord>,
     /// Every solver status seen, in order, deduplicated.
     pub solver_statuses: Vec<String>,
+    /// Every convex solve, in order.
+    pub solves: Vec<SolveStats>,
+    pub seconds: f64,
+}
+
+/// One convex solve of a fit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SolveStats {
+    pub status: String,
+    pub iterations: usize,
     pub seconds: f64,
 }
 
@@ -324,6 +334,7 @@ pub fn fit(
     let mut bounds = vec![1.0 + params.eps; m];
     let mut records = Vec::new();
     let mut statuses: Vec<String> = Vec::new();
+    let mut solves = Vec::new();
     let mut energy = Energy {
         deform: 0.0,
         position: 0.0,
@@ -357,6 +368,11 @@ pub fn fit(
             };
             let current: Vec<Vec<Vec3>> = states.iter().map(|s| s.vertices.clone()).collect();
             let solution = solver.solve(&problem, &current)?;
+            solves.push(SolveStats {
+                status: solution.status.clone(),
+                iterations: solution.iterations,
+                seconds: solution.seconds,
+            });
             if !step_statuses.contains(&solution.status) {
                 step_statuses.push(solution.status.clone());
             }
@@ -439,6 +455,7 @@ pub fn fit(
         energy,
         records,
         solver_statuses: statuses,
+        solves,
         seconds: start.elapsed().as_secs_f64(),
     })
 }
