@@ -3,6 +3,7 @@
 #![cfg(feature = "tetgen")]
 
 use fauna::annotations::{AnnotatedImage, Annotations, Click, ClickTarget};
+use fauna::fit::output::StiffnessFile;
 use fauna::fit::{fit, FitError, FitJob, FitParams, FitResult, Mode, ProgressRecord};
 use fauna::mesh::{SurfaceMesh, Vec3};
 use fauna::prepare::{prepare, PrepareParams, PreparedTemplate};
@@ -220,6 +221,38 @@ fn a_prior_of_the_wrong_size_and_a_missing_prior_are_errors() {
     )
     .unwrap_err();
     assert!(matches!(err, FitError::MissingPrior), "{err}");
+}
+
+#[test]
+fn a_stiffness_file_is_a_prior_only_for_its_own_tet_mesh() {
+    let (data, template) = dataset();
+    let annotations = annotate(&rigid_copies(&data.template.mesh, 1));
+    let (result, _) = run(
+        template,
+        &annotations,
+        Mode::Unbounded,
+        None,
+        &FitParams::default(),
+        &mut LeastSquaresSolver,
+    )
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    fauna::fit::output::write_fit(dir.path(), template, &result, "sparse-cholesky").unwrap();
+    let text = std::fs::read_to_string(dir.path().join("stiffness.json")).unwrap();
+    let file: StiffnessFile = serde_json::from_str(&text).unwrap();
+    assert_eq!(file.prior_for(template).unwrap(), result.bounds);
+    let other = prepare(
+        &data.template.mesh,
+        None,
+        &PrepareParams {
+            target_tets: 200,
+            ..PrepareParams::default()
+        },
+        Vec::new(),
+    )
+    .unwrap();
+    let err = file.prior_for(&other).unwrap_err();
+    assert!(err.contains("another tet mesh"), "{err}");
 }
 
 #[cfg(feature = "sdp")]
