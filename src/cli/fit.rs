@@ -2,7 +2,7 @@
 
 use super::{run_prepare, PrepareOptions};
 use anyhow::{bail, Context, Result};
-use clap::Args;
+use clap::{Args, Parser};
 use fauna::annotations::Annotations;
 use fauna::fit::output::{write_fit, StiffnessFile};
 use fauna::fit::{fit, FitJob, FitParams, FitResult, Mode};
@@ -36,20 +36,22 @@ pub struct FitArgs {
     #[arg(long)]
     prepared: Option<PathBuf>,
     /// ε, the global non-rigidity.
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = FitParams::default().eps)]
     eps: f64,
     /// λ, the weight of the clicks.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = FitParams::default().lambda)]
     lambda: f64,
-    #[arg(long, default_value_t = 0.5)]
+    /// η at the first step of `proposed` (log steps down to --eta-min).
+    #[arg(long, default_value_t = FitParams::default().eta_max)]
     eta_max: f64,
-    #[arg(long, default_value_t = 0.05)]
+    /// η at the last step of `proposed`.
+    #[arg(long, default_value_t = FitParams::default().eta_min)]
     eta_min: f64,
     /// Steps of the schedule.
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    #[arg(long, default_value_t = FitParams::default().steps as u32, value_parser = clap::value_parser!(u32).range(1..=1000))]
     steps: u32,
     /// Outer iterations per step.
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    #[arg(long, default_value_t = FitParams::default().max_iter as u32, value_parser = clap::value_parser!(u32).range(1..=1000))]
     max_iter: u32,
     /// Force square pixels (αx = αy).
     #[arg(long)]
@@ -62,32 +64,30 @@ pub struct FitArgs {
 }
 
 impl FitArgs {
-    /// The demo's fit of the synthetic dataset in `synth`.
+    /// The demo's fit of the synthetic dataset in `synth`, with the CLI's defaults.
     pub fn demo(synth: &Path, out: &Path, mode: Mode, target_tets: u64, seed: u64) -> FitArgs {
-        FitArgs {
-            template: synth.join("template.obj"),
-            annotations: synth.join("annotations.json"),
-            mode,
-            prior: None,
-            solver: "sdp".into(),
-            out: out.to_owned(),
-            prepared: None,
-            eps: 0.01,
-            lambda: 10.0,
-            eta_max: 0.5,
-            eta_min: 0.05,
-            steps: 10,
-            max_iter: 10,
-            square_pixels: false,
-            quiet: false,
-            prepare: PrepareOptions {
-                target_tets,
-                tets: None,
-                seed,
-                max_file_mb: 256,
-                keep_largest_component: false,
-            },
+        #[derive(Parser)]
+        struct Command {
+            #[command(flatten)]
+            args: FitArgs,
         }
+        let path = |p: PathBuf| p.into_os_string();
+        Command::parse_from([
+            "fit".into(),
+            "--template".into(),
+            path(synth.join("template.obj")),
+            "--annotations".into(),
+            path(synth.join("annotations.json")),
+            "--mode".into(),
+            mode.name().into(),
+            "--out".into(),
+            path(out.to_owned()),
+            "--target-tets".into(),
+            target_tets.to_string().into(),
+            "--seed".into(),
+            seed.to_string().into(),
+        ])
+        .args
     }
 
     fn params(&self) -> Result<FitParams> {
