@@ -21,6 +21,7 @@ pub mod camera;
 pub mod fsutil;
 pub mod mesh;
 pub mod prepare;
+pub mod solve;
 pub mod spatial;
 pub mod synth;
 pub mod tet;

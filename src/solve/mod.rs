@@ -1,0 +1,143 @@
+//! The convex subproblem of eqn:opt_convex (DESIGN.md §3.3): for fixed
+//! cameras Πᵢ and rotations R_ij, find every image's deformed tet vertices
+//! U_i (and, in `proposed` mode, the shared stiffness s) minimising
+//!
+//! f = (1/N) Σᵢ [ Σⱼ wⱼ ‖A_ij(U_i) − R_ij‖²_F + λ Σₖ ‖Mᵢ U_i α_ik + tᵢ − p_ik‖²
+//!               + (vᵢ · u_{i,pin} − dᵢ)² ] + η ‖s‖₁
+//!
+//! subject to, for `Bounds::Fixed` / `Bounds::Learned`, with c_j the bound:
+//! σmax(A_ij) ≤ Γ_ij ≤ c_j, σmin(A_ij) ≥ γ_ij ≥ 1/c_j (as the 6×6 and 3×3
+//! LMIs and the SOC ‖(2, γ − c)‖ ≤ γ + c), s ≥ 0.
+//!
+//! The term (vᵢ · u_{i,pin} − dᵢ)² pins the one direction the rest of f
+//! cannot see: a translation of U_i along the camera's viewing ray vᵢ (the
+//! positional term only sees Mᵢ = diag(α)[r₁; r₂], and Mᵢ vᵢ = 0), by keeping
+//! the depth of one tet vertex. It is zero at every minimiser, so it changes
+//! nothing else, and unlike a centroid pin it keeps the system sparse.
+//! [`Energy`] leaves it out.
+//!
+//! Everything here is in normalised units (template: unit bounding-box
+//! diagonal; clicks: centred, mean distance √2).
+
+pub mod unbounded;
+
+use crate::tet::deform::DeformationGradient;
+use crate::mesh::Vec3;
+use nalgebra::{Matrix2x3, Matrix3, Vector2};
+use thiserror::Error;
+
+/// The distortion bounds of one solve (DESIGN.md §3.4).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Bounds {
+    /// No bounds: ARAP and positions only (`unbounded`).
+    None,
+    /// A fixed c_j ≥ 1 per tet (`uniform`, `prior`).
+    Fixed(Vec<f64>),
+    /// c_j = 1 + ε + s_j with s_j ≥ 0 learned and η‖s‖₁ penalised (`proposed`).
+    Learned { eps: f64, eta: f64 },
+}
+
+/// One image's part of the problem.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImageTerm {
+    /// Mᵢ = diag(αx, αy) [r₁; r₂] of the current camera.
+    pub projection: Matrix2x3<f64>,
+    /// tᵢ of the current camera.
+    pub translation: Vector2<f64>,
+    /// The unit viewing direction vᵢ = r₁ × r₂.
+    pub view: Vec3,
+    /// The tet vertex whose depth is pinned, and dᵢ, its depth along `view`.
+    pub pin: (u32, f64),
+    /// Clicks: the MLS row α_ik over the tet vertices and the target p_ik.
+    pub clicks: Vec<(Vec<(u32, f64)>, Vector2<f64>)>,
+    /// R_ij, one proper rotation per tet.
+    pub rotations: Vec<Matrix3<f64>>,
+}
+
+/// The convex problem for all images of a job.
+#[derive(Debug, Clone)]
+pub struct ConvexProblem<'a> {
+    pub gradient: &'a DeformationGradient,
+    pub images: Vec<ImageTerm>,
+    /// λ, the weight of the positional term.
+    pub lambda: f64,
+    pub bounds: Bounds,
+}
+
+/// The terms of f (DESIGN.md §5 `energy`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Energy {
+    /// (1/N) Σᵢ Σⱼ wⱼ ‖A_ij − R_ij‖²_F
+    pub deform: f64,
+    /// (1/N) Σᵢ Σₖ ‖Mᵢ U_i α_ik + tᵢ − p_ik‖² (before the factor λ)
+    pub position: f64,
+    /// ‖s‖₁ (before the factor η)
+    pub stiffness: f64,
+    /// deform + λ position + η stiffness
+    pub total: f64,
+}
+
+/// A solution of the convex problem.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConvexSolution {
+    /// U_i per image.
+    pub vertices: Vec<Vec<Vec3>>,
+    /// The bound c_j per tet (`None` for `Bounds::None`).
+    pub bounds: Option<Vec<f64>>,
+    /// The solver's own status word (e.g. Clarabel's `Solved`).
+    pub status: String,
+    /// Whether the status counts as solved (Solved or AlmostSolved).
+    pub solved: bool,
+    pub iterations: usize,
+    pub seconds: f64,
+}
+
+#[derive(Debug, Error)]
+pub enum SolveError {
+    #[error("the linear system is singular: {0}")]
+    Singular(String),
+    #[error("the solver failed: {0}")]
+    Solver(String),
+    #[error("this solver cannot handle {0}")]
+    Unsupported(&'static str),
+}
+
+/// A method for the convex problem. `&mut self` lets a solver keep structure
+/// (factorisations, problem layouts) between the outer iterations.
+pub trait ConvexSolver {
+    /// Solves `problem`; `start` (U_i per image) is the current iterate, a
+    /// warm start for solvers that can use one.
+    fn solve(&mut self, problem: &ConvexProblem, start: &[Vec<Vec3>]) -> Result<ConvexSolution, SolveError>;
+}
+
+impl ConvexProblem<'_> {
+    /// The terms of f at U (one vertex list per image) and bounds `c`
+    /// (s_j = c_j − 1 − ε is counted only for `Bounds::Learned`).
+    pub fn energy(&self, vertices: &[Vec<Vec3>], bounds: Option<&[f64]>) -> Energy {
+        let n = self.images.len().max(1) as f64;
+        let mut deform = 0.0;
+        let mut position = 0.0;
+        for (image, u) in self.images.iter().zip(vertices) {
+            deform += self.gradient.arap_energy(u, &image.rotations);
+            position += image
+                .clicks
+                .iter()
+                .map(|(row, target)| {
+                    let x = row.iter().fold(Vec3::zeros(), |acc, &(k, a)| acc + u[k as usize] * a);
+                    (image.projection * x + image.translation - target).norm_squared()
+                })
+                .sum::<f64>();
+        }
+        let (deform, position) = (deform / n, position / n);
+        let (stiffness, eta) = match (&self.bounds, bounds) {
+            (Bounds::Learned { eps, eta }, Some(c)) => (c.iter().map(|c| (c - 1.0 - eps).max(0.0)).sum(), *eta),
+            _ => (0.0, 0.0),
+        };
+        Energy {
+            deform,
+            position,
+            stiffness,
+            total: deform + self.lambda * position + eta * stiffness,
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! The `unbounded` solve (stub).
