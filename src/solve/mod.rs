@@ -19,6 +19,8 @@
 //! Everything here is in normalised units (template: unit bounding-box
 //! diagonal; clicks: centred, mean distance √2).
 
+#[cfg(feature = "sdp")]
+pub mod sdp;
 pub mod unbounded;
 
 use crate::tet::deform::DeformationGradient;
