@@ -121,7 +121,15 @@ fn fit_refuses_a_missing_prior_and_bounded_modes_without_a_solver() {
 fn demo_writes_the_dataset_and_the_prepared_template_then_prepare_accepts_its_tets() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("demo");
-    let o = fauna(&["demo", "--out", out.to_str().unwrap(), "--images", "4"]);
+    let o = fauna(&[
+        "demo",
+        "--out",
+        out.to_str().unwrap(),
+        "--images",
+        "4",
+        "--mode",
+        "unbounded",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(

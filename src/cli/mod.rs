@@ -120,6 +120,9 @@ struct DemoArgs {
     /// Approximate number of tets.
     #[arg(long, default_value_t = 1500)]
     target_tets: usize,
+    /// The fit's mode (default: `proposed` with the `sdp` feature, else `unbounded`).
+    #[arg(long)]
+    mode: Option<Mode>,
 }
 
 fn non_negative(text: &str) -> Result<f64, String> {
@@ -211,11 +214,11 @@ pub(crate) fn run_prepare(
 fn demo(args: &DemoArgs) -> Result<()> {
     let synth_dir = args.out.join("synth");
     synth(&synth_dir, &args.params)?;
-    let mode = if cfg!(feature = "sdp") {
+    let mode = args.mode.unwrap_or(if cfg!(feature = "sdp") {
         Mode::Proposed
     } else {
         Mode::Unbounded
-    };
+    });
     let fit_args = fit::FitArgs::demo(
         &synth_dir,
         &args.out.join("fit"),
@@ -238,7 +241,7 @@ fn demo(args: &DemoArgs) -> Result<()> {
             result.seconds
         );
     }
-    if !cfg!(feature = "sdp") {
+    if !cfg!(feature = "sdp") && mode == Mode::Unbounded {
         println!("\nmode `unbounded`: the bounded modes need the exact solver, `cargo run --release --features sdp -- demo` (needs libopenblas-dev, libgfortran-12-dev)");
     }
     println!(
