@@ -8,7 +8,7 @@ use crate::camera::fit::{fit_weak_perspective, CameraFitOptions};
 use crate::camera::WeakPerspective;
 use crate::mesh::Vec3;
 use crate::prepare::PreparedTemplate;
-use crate::solve::{Bounds, ConvexProblem, ConvexSolver, Energy, ImageTerm, SolveError};
+use crate::solve::{stiffness, Bounds, ConvexProblem, ConvexSolver, Energy, ImageTerm, SolveError};
 use crate::tet::deform::{closest_rotation, DeformationGradient};
 use crate::tet::embed::{apply_row, MlsRow};
 use nalgebra::{Matrix2x3, Matrix3, Rotation3, Vector2};
@@ -176,14 +176,7 @@ pub struct SolveStats {
 impl FitResult {
     /// s_j = c_j − 1 − ε (0 for `unbounded` and `uniform`).
     pub fn stiffness(&self) -> Vec<f64> {
-        match self.mode {
-            Mode::Unbounded | Mode::Uniform => vec![0.0; self.bounds.len()],
-            _ => self
-                .bounds
-                .iter()
-                .map(|c| (c - 1.0 - self.params.eps).max(0.0))
-                .collect(),
-        }
+        learned_stiffness(self.mode, &self.bounds, self.params.eps)
     }
 }
 
@@ -382,11 +375,10 @@ pub fn fit(
                 bounds.clone_from(c);
             }
             let change = relative_change(&current, &solution.vertices);
+            energy = problem.energy(&solution.vertices, Some(&bounds));
             for (state, u) in states.iter_mut().zip(solution.vertices) {
                 state.vertices = u;
             }
-            let now: Vec<Vec<Vec3>> = states.iter().map(|s| s.vertices.clone()).collect();
-            energy = problem.energy(&now, Some(&bounds));
             let energy_change = previous_energy.map_or(f64::INFINITY, |e| {
                 (energy.total - e).abs() / e.abs().max(1e-12)
             });
@@ -657,11 +649,17 @@ fn distortion(
     d
 }
 
+/// The stiffness a mode has: s from the bounds for `proposed` and `prior`,
+/// none for `unbounded` and `uniform`.
+fn learned_stiffness(mode: Mode, bounds: &[f64], eps: f64) -> Vec<f64> {
+    match mode {
+        Mode::Proposed | Mode::Prior => stiffness(bounds, eps),
+        Mode::Unbounded | Mode::Uniform => vec![0.0; bounds.len()],
+    }
+}
+
 fn summary(mode: Mode, bounds: &[f64], eps: f64) -> StiffnessSummary {
-    let s: Vec<f64> = match mode {
-        Mode::Proposed | Mode::Prior => bounds.iter().map(|c| (c - 1.0 - eps).max(0.0)).collect(),
-        _ => vec![0.0; bounds.len()],
-    };
+    let s = learned_stiffness(mode, bounds, eps);
     StiffnessSummary {
         min: s.iter().copied().reduce(f64::min).unwrap_or(0.0),
         mean: s.iter().sum::<f64>() / s.len().max(1) as f64,

@@ -40,6 +40,11 @@ pub enum Bounds {
     Learned { eps: f64, eta: f64 },
 }
 
+/// The stiffness s_j = c_j − 1 − ε of bounds c_j (clamped at 0).
+pub fn stiffness(bounds: &[f64], eps: f64) -> Vec<f64> {
+    bounds.iter().map(|c| (c - 1.0 - eps).max(0.0)).collect()
+}
+
 /// One image's part of the problem.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ImageTerm {
@@ -137,9 +142,7 @@ impl ConvexProblem<'_> {
         }
         let (deform, position) = (deform / n, position / n);
         let (stiffness, eta) = match (&self.bounds, bounds) {
-            (Bounds::Learned { eps, eta }, Some(c)) => {
-                (c.iter().map(|c| (c - 1.0 - eps).max(0.0)).sum(), *eta)
-            }
+            (Bounds::Learned { eps, eta }, Some(c)) => (stiffness(c, *eps).iter().sum(), *eta),
             _ => (0.0, 0.0),
         };
         Energy {

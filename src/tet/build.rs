@@ -482,10 +482,14 @@ impl<'a> InsideCache<'a> {
         };
         let centroids: Vec<Vec3> = mesh.tets.iter().map(centroid).collect();
         let key = |c: &Vec3| [c.x.to_bits(), c.y.to_bits(), c.z.to_bits()];
-        let known = self.known.lock().unwrap_or_else(|p| p.into_inner()).clone();
-        let fresh: Vec<(usize, bool)> = (0..centroids.len())
+        let missing: Vec<usize> = {
+            let known = self.known.lock().unwrap_or_else(|p| p.into_inner());
+            (0..centroids.len())
+                .filter(|&j| !known.contains_key(&key(&centroids[j])))
+                .collect()
+        };
+        let fresh: Vec<(usize, bool)> = missing
             .into_par_iter()
-            .filter(|&j| !known.contains_key(&key(&centroids[j])))
             .map(|j| (j, self.bvh.winding_number(&centroids[j]) > 0.5))
             .collect();
         let mut cache = self.known.lock().unwrap_or_else(|p| p.into_inner());
