@@ -2,10 +2,11 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use fauna::fit::{fit, FitJob, FitParams, Mode};
+use fauna::fit::{fit, solver_for, FitJob, FitParams, Mode};
 use fauna::mesh::io::{read_mesh, ReadOptions};
 use fauna::mesh::SurfaceMesh;
 use fauna::prepare::{prepare, PrepareParams};
+use fauna::solve::SolverKind;
 use fauna::synth::{generate, SynthParams};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -37,7 +38,7 @@ pub struct FitBench {
     max_iter: usize,
     /// The convex solver of the bounded modes.
     #[arg(long, default_value = "sdp")]
-    solver: String,
+    solver: SolverKind,
 }
 
 #[derive(Debug, Args)]
@@ -122,7 +123,7 @@ fn bench_fit(args: &FitBench) -> Result<()> {
         prior: (args.mode == Mode::Prior).then_some(&prior[..]),
         params: &fit_params,
     };
-    let (mut solver, name) = super::fit::solver(args.mode, &args.solver)?;
+    let (mut solver, name) = solver_for(args.mode, args.solver)?;
     let start = Instant::now();
     let result = fit(
         &job,

@@ -5,9 +5,8 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Parser};
 use fauna::annotations::Annotations;
 use fauna::fit::output::{write_fit, StiffnessFile};
-use fauna::fit::{fit, FitJob, FitParams, FitResult, Mode};
-use fauna::solve::unbounded::LeastSquaresSolver;
-use fauna::solve::ConvexSolver;
+use fauna::fit::{fit, solver_for, FitJob, FitParams, FitResult, Mode};
+use fauna::solve::SolverKind;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -28,7 +27,7 @@ pub struct FitArgs {
     prior: Option<PathBuf>,
     /// The convex solver of the bounded modes: `sdp` (Clarabel, needs --features sdp).
     #[arg(long, default_value = "sdp")]
-    solver: String,
+    solver: SolverKind,
     /// Output directory.
     #[arg(long, default_value = "fauna-fit")]
     out: PathBuf,
@@ -114,22 +113,6 @@ impl FitArgs {
     }
 }
 
-/// The solver for `mode`, and its name for the report.
-pub fn solver(mode: Mode, name: &str) -> Result<(Box<dyn ConvexSolver>, String)> {
-    if mode == Mode::Unbounded {
-        return Ok((Box::new(LeastSquaresSolver), "sparse-cholesky".into()));
-    }
-    match name {
-        #[cfg(feature = "sdp")]
-        "sdp" => Ok((Box::new(fauna::solve::sdp::ClarabelSolver::default()), "sdp".into())),
-        #[cfg(not(feature = "sdp"))]
-        "sdp" => bail!(
-            "mode `{mode}` needs the exact solver: build with `--features sdp` (needs libopenblas-dev and libgfortran-12-dev)"
-        ),
-        other => bail!("unknown solver {other:?}: expected sdp"),
-    }
-}
-
 pub fn run(args: &FitArgs) -> Result<FitResult> {
     let params = args.params()?;
     match (&args.prior, args.mode) {
@@ -137,7 +120,7 @@ pub fn run(args: &FitArgs) -> Result<FitResult> {
         (Some(_), mode) => bail!("--prior is only used with --mode prior (not {mode})"),
         (None, Mode::Prior) => bail!("--mode prior needs --prior stiffness.json"),
     }
-    let (mut solver, solver_name) = solver(args.mode, &args.solver)?;
+    let (mut solver, solver_name) = solver_for(args.mode, args.solver)?;
     let annotations = Annotations::load(&args.annotations)
         .with_context(|| format!("reading {}", args.annotations.display()))?;
     let mut prepare = PrepareOptions {
@@ -186,7 +169,7 @@ pub fn run(args: &FitArgs) -> Result<FitResult> {
     };
     let result = fit(&job, solver.as_mut(), &mut report_step, &cancel)?;
     bar.finish_and_clear();
-    let files = write_fit(&args.out, &template, &result, &solver_name)
+    let files = write_fit(&args.out, &template, &result, solver_name)
         .with_context(|| format!("writing into {}", args.out.display()))?;
     println!(
         "fit ({}, {solver_name}): {} images, energy {:.4}, {:.1} s; wrote {} files to {}",

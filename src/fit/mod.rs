@@ -8,7 +8,10 @@ use crate::camera::fit::{fit_weak_perspective, CameraFitOptions};
 use crate::camera::WeakPerspective;
 use crate::mesh::Vec3;
 use crate::prepare::PreparedTemplate;
-use crate::solve::{stiffness, Bounds, ConvexProblem, ConvexSolver, Energy, ImageTerm, SolveError};
+use crate::solve::unbounded::LeastSquaresSolver;
+use crate::solve::{
+    stiffness, Bounds, ConvexProblem, ConvexSolver, Energy, ImageTerm, SolveError, SolverKind,
+};
 use crate::tet::deform::{closest_rotation, DeformationGradient};
 use crate::tet::embed::{apply_row, MlsRow};
 use nalgebra::{Matrix2x3, Matrix3, Rotation3, Vector2};
@@ -256,6 +259,18 @@ pub struct FitJob<'a> {
     pub mode: Mode,
     pub prior: Option<&'a [f64]>,
     pub params: &'a FitParams,
+}
+
+/// The convex solver of `mode` and its name for reports: the sparse
+/// least-squares solver for `unbounded`, otherwise `kind`'s.
+pub fn solver_for(
+    mode: Mode,
+    kind: SolverKind,
+) -> Result<(Box<dyn ConvexSolver + Send>, &'static str), SolveError> {
+    match mode {
+        Mode::Unbounded => Ok((Box::new(LeastSquaresSolver), "sparse-cholesky")),
+        _ => Ok((kind.bounded_solver()?, kind.name())),
+    }
 }
 
 /// Fits every image of the job (Algorithm 1). `progress` receives one record

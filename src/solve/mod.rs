@@ -108,6 +108,57 @@ pub enum SolveError {
     Solver(String),
     #[error("this solver cannot handle {0}")]
     Unsupported(&'static str),
+    #[error("solver `{0}` is not in this build: {1}")]
+    NotBuilt(&'static str, &'static str),
+}
+
+/// The solvers of the bounded modes (DESIGN.md §3.6), by their CLI/API name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SolverKind {
+    /// The exact SDP with Clarabel (cargo feature `sdp`).
+    Sdp,
+}
+
+impl SolverKind {
+    pub const ALL: [SolverKind; 1] = [SolverKind::Sdp];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SolverKind::Sdp => "sdp",
+        }
+    }
+
+    /// A fresh solver of this kind for bounded problems, or why there is none
+    /// in this build.
+    pub fn bounded_solver(self) -> Result<Box<dyn ConvexSolver + Send>, SolveError> {
+        match self {
+            #[cfg(feature = "sdp")]
+            SolverKind::Sdp => Ok(Box::new(sdp::ClarabelSolver::default())),
+            #[cfg(not(feature = "sdp"))]
+            SolverKind::Sdp => Err(SolveError::NotBuilt(
+                "sdp",
+                "build with `--features sdp` (needs libopenblas-dev and libgfortran-12-dev)",
+            )),
+        }
+    }
+}
+
+impl std::str::FromStr for SolverKind {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<SolverKind, String> {
+        SolverKind::ALL
+            .into_iter()
+            .find(|k| k.name() == text)
+            .ok_or_else(|| format!("unknown solver {text:?}: expected sdp"))
+    }
+}
+
+impl std::fmt::Display for SolverKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 /// A method for the convex problem. `&mut self` lets a solver keep structure
