@@ -19,6 +19,8 @@
 //! Everything here is in normalised units (template: unit bounding-box
 //! diagonal; clicks: centred, mean distance √2).
 
+pub mod admm;
+pub mod normal;
 #[cfg(feature = "sdp")]
 pub mod sdp;
 pub mod unbounded;
@@ -116,15 +118,18 @@ pub enum SolveError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SolverKind {
-    /// The exact SDP with Clarabel (cargo feature `sdp`).
+    /// fauna's ADMM (pure Rust, the default).
+    Admm,
+    /// The exact SDP with Clarabel (cargo feature `sdp`), the reference.
     Sdp,
 }
 
 impl SolverKind {
-    pub const ALL: [SolverKind; 1] = [SolverKind::Sdp];
+    pub const ALL: [SolverKind; 2] = [SolverKind::Admm, SolverKind::Sdp];
 
     pub fn name(self) -> &'static str {
         match self {
+            SolverKind::Admm => "admm",
             SolverKind::Sdp => "sdp",
         }
     }
@@ -133,6 +138,7 @@ impl SolverKind {
     /// in this build.
     pub fn bounded_solver(self) -> Result<Box<dyn ConvexSolver + Send>, SolveError> {
         match self {
+            SolverKind::Admm => Ok(Box::new(admm::AdmmSolver::default())),
             #[cfg(feature = "sdp")]
             SolverKind::Sdp => Ok(Box::new(sdp::ClarabelSolver::default())),
             #[cfg(not(feature = "sdp"))]
@@ -151,7 +157,13 @@ impl std::str::FromStr for SolverKind {
         SolverKind::ALL
             .into_iter()
             .find(|k| k.name() == text)
-            .ok_or_else(|| format!("unknown solver {text:?}: expected sdp"))
+            .ok_or_else(|| format!("unknown solver {text:?}: expected admm or sdp"))
+    }
+}
+
+impl Default for SolverKind {
+    fn default() -> Self {
+        SolverKind::Admm
     }
 }
 

@@ -3,12 +3,9 @@
 //! problem in U_i, solved through its normal equations by a sparse Cholesky
 //! factorisation with a fill-reducing ordering (faer).
 
-use super::{Bounds, ConvexProblem, ConvexSolution, ConvexSolver, ImageTerm, SolveError};
+use super::normal::{ArapLaplacian, ImageSystem};
+use super::{Bounds, ConvexProblem, ConvexSolution, ConvexSolver, SolveError};
 use crate::mesh::Vec3;
-use crate::tet::deform::DeformationGradient;
-use faer::prelude::Solve;
-use faer::sparse::{SparseColMat, Triplet};
-use faer::{Mat, Side};
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -24,15 +21,20 @@ impl ConvexSolver for LeastSquaresSolver {
     ) -> Result<ConvexSolution, SolveError> {
         if problem.bounds != Bounds::None {
             return Err(SolveError::Unsupported(
-                "distortion bounds (use --solver sdp)",
+                "distortion bounds (use --solver admm or sdp)",
             ));
         }
         let start = Instant::now();
-        let laplacian = arap_normal_matrix(problem.gradient);
+        let gradient = problem.gradient;
+        let laplacian = ArapLaplacian::new(gradient);
+        let n = gradient.operator.ncols();
         let vertices = problem
             .images
             .par_iter()
-            .map(|image| solve_image(problem.gradient, &laplacian, image, problem.lambda))
+            .map(|image| {
+                ImageSystem::new(&laplacian, n, image, problem.lambda, 1.0)?
+                    .solve(gradient, &image.rotations)
+            })
             .collect::<Result<Vec<_>, _>>()?;
         Ok(ConvexSolution {
             vertices,
@@ -45,95 +47,11 @@ impl ConvexSolver for LeastSquaresSolver {
     }
 }
 
-/// Gᵀ W G as (row, col, value) entries of the n × n matrix, W = diag(w_j) per row of G.
-fn arap_normal_matrix(gradient: &DeformationGradient) -> Vec<(usize, usize, f64)> {
-    let mut entries = Vec::new();
-    for (row, lane) in gradient.operator.row_iter().enumerate() {
-        let w = gradient.weights[row / 3];
-        let (cols, values) = (lane.col_indices(), lane.values());
-        for (&a, &ga) in cols.iter().zip(values) {
-            for (&b, &gb) in cols.iter().zip(values) {
-                entries.push((a, b, w * ga * gb));
-            }
-        }
-    }
-    entries
-}
-
-/// Minimises Σⱼ wⱼ ‖A_j(U) − R_j‖² + λ Σₖ ‖M U αₖ + t − pₖ‖² + (v·u_pin − d)²
-/// for one image: H x = b with x[3k + r] = U[k][r].
-fn solve_image(
-    gradient: &DeformationGradient,
-    laplacian: &[(usize, usize, f64)],
-    image: &ImageTerm,
-    lambda: f64,
-) -> Result<Vec<Vec3>, SolveError> {
-    let n = gradient.operator.ncols();
-    let mut h: Vec<Triplet<usize, usize, f64>> = Vec::with_capacity(3 * laplacian.len());
-    let mut b = Mat::<f64>::zeros(3 * n, 1);
-    // ARAP: per coordinate r, Gᵀ W G and Gᵀ W (rows r of the R_j).
-    for &(a, c, value) in laplacian {
-        for r in 0..3 {
-            h.push(Triplet::new(3 * a + r, 3 * c + r, value));
-        }
-    }
-    for (row, lane) in gradient.operator.row_iter().enumerate() {
-        let (j, c) = (row / 3, row % 3);
-        let w = gradient.weights[j];
-        for (&k, &g) in lane.col_indices().iter().zip(lane.values()) {
-            for r in 0..3 {
-                b[(3 * k + r, 0)] += w * g * image.rotations[j][(r, c)];
-            }
-        }
-    }
-    // Positions: λ (α αᵀ) ⊗ (MᵀM) and λ α ⊗ Mᵀ(p − t).
-    let mtm = image.projection.transpose() * image.projection;
-    for (row, target) in &image.clicks {
-        let pull = image.projection.transpose() * (target - image.translation);
-        for &(a, alpha_a) in row {
-            for r in 0..3 {
-                b[(3 * a as usize + r, 0)] += lambda * alpha_a * pull[r];
-            }
-            for &(c, alpha_c) in row {
-                for r in 0..3 {
-                    for s in 0..3 {
-                        let value = lambda * alpha_a * alpha_c * mtm[(r, s)];
-                        h.push(Triplet::new(3 * a as usize + r, 3 * c as usize + s, value));
-                    }
-                }
-            }
-        }
-    }
-    // Pin the depth of one vertex along the viewing ray.
-    let (pin, depth) = (image.pin.0 as usize, image.pin.1);
-    for r in 0..3 {
-        b[(3 * pin + r, 0)] += image.view[r] * depth;
-        for s in 0..3 {
-            h.push(Triplet::new(
-                3 * pin + r,
-                3 * pin + s,
-                image.view[r] * image.view[s],
-            ));
-        }
-    }
-    let matrix = SparseColMat::<usize, f64>::try_new_from_triplets(3 * n, 3 * n, &h)
-        .map_err(|e| SolveError::Singular(format!("{e:?}")))?;
-    let llt = matrix
-        .sp_cholesky(Side::Lower)
-        .map_err(|e| SolveError::Singular(format!("{e:?}")))?;
-    let x = llt.solve(&b);
-    let u: Vec<Vec3> = (0..n)
-        .map(|k| Vec3::new(x[(3 * k, 0)], x[(3 * k + 1, 0)], x[(3 * k + 2, 0)]))
-        .collect();
-    if u.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
-        return Err(SolveError::Singular("the solution is not finite".into()));
-    }
-    Ok(u)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::solve::ImageTerm;
+    use crate::tet::deform::DeformationGradient;
     use crate::tet::tests::cube;
     use nalgebra::{Matrix2x3, Matrix3, Rotation3, Vector2};
 

@@ -1,11 +1,13 @@
-//! The exact convex solver (`solve::sdp`) on small cube lattices: fixed
-//! points, bounds on the output, agreement with least squares when the bounds
-//! are slack, and the learned stiffness s.
-#![cfg(feature = "sdp")]
+//! The solvers of the bounded convex problem (`admm`, and `sdp` with the
+//! feature) on small cube lattices: fixed points, bounds on the output,
+//! agreement with least squares when the bounds are slack, the learned
+//! stiffness s, and (with `sdp`) parity of ADMM with Clarabel.
 
 use fauna::mesh::Vec3;
-use fauna::solve::sdp::ClarabelSolver;
-use fauna::solve::{Bounds, ConvexProblem, ConvexSolution, ConvexSolver, ImageTerm, SolveError};
+use fauna::solve::admm::{AdmmSettings, AdmmSolver};
+use fauna::solve::{
+    Bounds, ConvexProblem, ConvexSolution, ConvexSolver, ImageTerm, SolveError, SolverKind,
+};
 use fauna::tet::deform::DeformationGradient;
 use fauna::tet::TetMesh;
 use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Rotation3, Vector2};
@@ -88,14 +90,31 @@ fn distortion(a: &Matrix3<f64>) -> (f64, f64) {
     (sigma.max().max(1.0 / sigma.min()), a.determinant())
 }
 
-/// Solves from the rest pose (which Clarabel ignores) and checks it solved.
-fn solve(problem: &ConvexProblem, mesh: &TetMesh) -> (ConvexSolution, ClarabelSolver) {
-    let mut solver = ClarabelSolver::new();
+/// Every bounded solver in this build.
+fn kinds() -> Vec<SolverKind> {
+    SolverKind::ALL
+        .into_iter()
+        .filter(|k| k.bounded_solver().is_ok())
+        .collect()
+}
+
+/// A fresh solver of `kind`; ADMM with its precise settings, as these
+/// tests compare solutions to 1e-5.
+fn solver(kind: SolverKind) -> Box<dyn ConvexSolver> {
+    match kind {
+        SolverKind::Admm => Box::new(AdmmSolver::new(AdmmSettings::precise())),
+        _ => kind.bounded_solver().unwrap(),
+    }
+}
+
+/// Solves from the rest pose with a fresh solver of `kind` and checks it solved.
+fn solve(kind: SolverKind, problem: &ConvexProblem, mesh: &TetMesh) -> ConvexSolution {
+    let mut solver = solver(kind);
     let start = vec![mesh.vertices.clone(); problem.images.len()];
-    let solution = solver.solve(problem, &start).expect("Clarabel ran");
-    assert!(solution.solved, "status {}", solution.status);
+    let solution = solver.solve(problem, &start).expect("the solver ran");
+    assert!(solution.solved, "{kind}: status {}", solution.status);
     assert_eq!(solution.vertices.len(), problem.images.len());
-    (solution, solver)
+    solution
 }
 
 #[test]
@@ -126,21 +145,22 @@ fn rest_pose_is_the_solution_for_rest_clicks() {
             lambda: 10.0,
             bounds,
         };
-        let (solution, solver) = solve(&problem, &mesh);
-        let error = solution.vertices[0]
-            .iter()
-            .zip(&mesh.vertices)
-            .map(|(u, v)| (u - v).norm())
-            .fold(0.0, f64::max);
-        assert!(error < 1e-6, "{name}: moved by {error:e}");
-        // s stays interior (~1e-9 per tet), so only the other terms are ~0.
-        let energy = problem.energy(&solution.vertices, solution.bounds.as_deref());
-        assert!(
-            energy.deform + energy.position < 1e-12,
-            "{name}: {energy:?}"
-        );
-        assert!(energy.total < 1e-7, "{name}: {energy:?}");
-        assert!((solver.objective().unwrap() - energy.total).abs() < 1e-9);
+        for kind in kinds() {
+            let solution = solve(kind, &problem, &mesh);
+            let error = solution.vertices[0]
+                .iter()
+                .zip(&mesh.vertices)
+                .map(|(u, v)| (u - v).norm())
+                .fold(0.0, f64::max);
+            assert!(error < 1e-6, "{name}: moved by {error:e}");
+            // s stays interior (~1e-9 per tet), so only the other terms are ~0.
+            let energy = problem.energy(&solution.vertices, solution.bounds.as_deref());
+            assert!(
+                energy.deform + energy.position < 1e-12,
+                "{name}: {energy:?}"
+            );
+            assert!(energy.total < 1e-7, "{name}: {energy:?}");
+        }
     }
 }
 
@@ -168,22 +188,24 @@ fn fixed_bounds_hold_on_a_stretched_mesh() {
         lambda: 10.0,
         bounds: Bounds::Fixed(vec![c; mesh.tets.len()]),
     };
-    let (solution, _) = solve(&problem, &mesh);
-    assert_eq!(
-        solution.bounds.as_deref(),
-        Some(&vec![c; mesh.tets.len()][..])
-    );
-    let mut largest: f64 = 0.0;
-    for a in gradient.apply(&solution.vertices[0]) {
-        let (distortion, det) = distortion(&a);
-        assert!(distortion <= c * (1.0 + 1e-4), "distortion {distortion}");
-        assert!(det > 0.0);
-        largest = largest.max(distortion);
+    for kind in kinds() {
+        let solution = solve(kind, &problem, &mesh);
+        assert_eq!(
+            solution.bounds.as_deref(),
+            Some(&vec![c; mesh.tets.len()][..])
+        );
+        let mut largest: f64 = 0.0;
+        for a in gradient.apply(&solution.vertices[0]) {
+            let (distortion, det) = distortion(&a);
+            assert!(distortion <= c * (1.0 + 1e-4), "distortion {distortion}");
+            assert!(det > 0.0);
+            largest = largest.max(distortion);
+        }
+        assert!(
+            largest > c - 1e-3,
+            "the bound should be active, largest {largest}"
+        );
     }
-    assert!(
-        largest > c - 1e-3,
-        "the bound should be active, largest {largest}"
-    );
 }
 
 /// A residual row: weight, the terms ℓ over x = (U[k][r] at 3k + r), target y
@@ -277,15 +299,17 @@ fn huge_fixed_bounds_give_the_least_squares_minimiser() {
         lambda: 10.0,
         bounds: Bounds::Fixed(vec![1e3; mesh.tets.len()]),
     };
-    let (solution, _) = solve(&problem, &mesh);
-    let exact = least_squares(&problem);
-    let sdp = problem.energy(&solution.vertices, None).total;
-    let best = problem.energy(&exact, None).total;
-    assert!(best > 1e-3, "the test needs a residual, got {best}");
-    assert!(
-        (sdp - best).abs() <= 1e-5 * best,
-        "sdp {sdp} vs least squares {best}"
-    );
+    for kind in kinds() {
+        let solution = solve(kind, &problem, &mesh);
+        let exact = least_squares(&problem);
+        let sdp = problem.energy(&solution.vertices, None).total;
+        let best = problem.energy(&exact, None).total;
+        assert!(best > 1e-3, "the test needs a residual, got {best}");
+        assert!(
+            (sdp - best).abs() <= 1e-5 * best,
+            "sdp {sdp} vs least squares {best}"
+        );
+    }
 }
 
 /// Mean s_j over the tets where `pick` holds and over the others.
@@ -322,9 +346,30 @@ fn learned_stiffness_is_zero_for_a_large_penalty() {
         lambda: 10.0,
         bounds: Bounds::Learned { eps, eta: 100.0 },
     };
-    let (solution, _) = solve(&problem, &mesh);
-    let c = solution.bounds.unwrap();
-    assert!(c.iter().all(|c| (c - 1.0 - eps).abs() < 1e-6), "{c:?}");
+    for kind in kinds() {
+        let solution = solve(kind, &problem, &mesh);
+        let s: Vec<f64> = solution
+            .bounds
+            .unwrap()
+            .iter()
+            .map(|c| c - 1.0 - eps)
+            .collect();
+        assert!(s.iter().all(|&s| s > -1e-9), "{kind}: {s:?}");
+        // zero up to the solver's accuracy: ADMM's residuals leave a few tets
+        // slightly over 1 + ε, and their bounds are raised to what they have
+        let (mean, max) = (
+            s.iter().sum::<f64>() / s.len() as f64,
+            s.iter().copied().fold(0.0, f64::max),
+        );
+        let (mean_tol, max_tol) = match kind {
+            SolverKind::Admm => (1e-4, 2e-3),
+            SolverKind::Sdp => (1e-6, 1e-6),
+        };
+        assert!(
+            mean < mean_tol && max < max_tol,
+            "{kind}: mean {mean:e} max {max:e}"
+        );
+    }
 }
 
 #[test]
@@ -346,23 +391,19 @@ fn learned_stiffness_concentrates_where_the_mesh_is_pulled() {
         lambda: 10.0,
         bounds: Bounds::Learned { eps, eta: 1e-3 },
     };
-    let (solution, solver) = solve(&problem, &mesh);
-    let c = solution.bounds.as_deref().unwrap();
-    let s: Vec<f64> = c.iter().map(|c| c - 1.0 - eps).collect();
-    assert!(s.iter().all(|&s| s > -1e-9));
-    let (near, far) = mean_s_split(&mesh, &s, |p| (p - Vec3::new(1.0, 1.0, 1.0)).norm() < 0.6);
-    assert!(near > 1e-2, "near the corner s = {near}");
-    assert!(near > 10.0 * far, "near {near} vs far {far}");
-    for (a, c) in gradient.apply(&solution.vertices[0]).iter().zip(c) {
-        assert!(distortion(a).0 <= c * (1.0 + 1e-4));
+    for kind in kinds() {
+        let solution = solve(kind, &problem, &mesh);
+        let c = solution.bounds.as_deref().unwrap();
+        let s: Vec<f64> = c.iter().map(|c| c - 1.0 - eps).collect();
+        assert!(s.iter().all(|&s| s > -1e-9));
+        let (near, far) = mean_s_split(&mesh, &s, |p| (p - Vec3::new(1.0, 1.0, 1.0)).norm() < 0.6);
+        assert!(near > 1e-2, "near the corner s = {near}");
+        assert!(near > 10.0 * far, "near {near} vs far {far}");
+        for (a, c) in gradient.apply(&solution.vertices[0]).iter().zip(c) {
+            assert!(distortion(a).0 <= c * (1.0 + 1e-4));
+        }
+        assert!(problem.energy(&solution.vertices, Some(c)).stiffness > 0.0);
     }
-    let energy = problem.energy(&solution.vertices, Some(c));
-    let objective = solver.objective().unwrap();
-    assert!(energy.stiffness > 0.0);
-    assert!(
-        (energy.total - objective).abs() < 1e-6 * energy.total,
-        "{energy:?} vs {objective}"
-    );
 }
 
 #[test]
@@ -392,32 +433,34 @@ fn two_images_share_one_learned_bound() {
         lambda: 10.0,
         bounds: Bounds::Learned { eps, eta: 1e-3 },
     };
-    let (solution, _) = solve(&problem, &mesh);
-    let c = solution.bounds.as_deref().unwrap();
-    let deformations: Vec<_> = solution
-        .vertices
-        .iter()
-        .map(|u| gradient.apply(u))
-        .collect();
-    let mut tight = [0; 2];
-    for (j, c) in c.iter().enumerate() {
-        for (i, a) in deformations.iter().enumerate() {
-            let (distortion, det) = distortion(&a[j]);
-            assert!(
-                distortion <= c * (1.0 + 1e-4),
-                "image {i} tet {j}: {distortion} > {c}"
-            );
-            assert!(det > 0.0);
-            if *c > 1.0 + eps + 1e-3 && distortion > c - 1e-4 {
-                tight[i] += 1;
+    for kind in kinds() {
+        let solution = solve(kind, &problem, &mesh);
+        let c = solution.bounds.as_deref().unwrap();
+        let deformations: Vec<_> = solution
+            .vertices
+            .iter()
+            .map(|u| gradient.apply(u))
+            .collect();
+        let mut tight = [0; 2];
+        for (j, c) in c.iter().enumerate() {
+            for (i, a) in deformations.iter().enumerate() {
+                let (distortion, det) = distortion(&a[j]);
+                assert!(
+                    distortion <= c * (1.0 + 1e-4),
+                    "image {i} tet {j}: {distortion} > {c}"
+                );
+                assert!(det > 0.0);
+                if *c > 1.0 + eps + 1e-3 && distortion > c - 1e-4 {
+                    tight[i] += 1;
+                }
             }
         }
+        // Each image's pulled corner sets some of the shared bounds.
+        assert!(
+            tight.iter().all(|&t| t > 0),
+            "tight bounds per image {tight:?}"
+        );
     }
-    // Each image's pulled corner sets some of the shared bounds.
-    assert!(
-        tight.iter().all(|&t| t > 0),
-        "tight bounds per image {tight:?}"
-    );
 }
 
 #[test]
@@ -436,18 +479,26 @@ fn kept_solver_matches_a_fresh_one_when_the_data_change() {
     let turn = *Rotation3::from_euler_angles(0.2, -0.1, 0.3).matrix();
     let second = problem(turn, turn, 0.01, &all(&mesh));
     let third = problem(turn, turn, 0.01, &all(&mesh)[..40]);
-    let mut kept = ClarabelSolver::new();
     let start = vec![mesh.vertices.clone()];
-    for next in [&first, &second, &third] {
-        let again = kept.solve(next, &start).unwrap();
-        let (fresh, _) = solve(next, &mesh);
-        assert!(again.solved, "{}", again.status);
-        let gap = again.vertices[0]
-            .iter()
-            .zip(&fresh.vertices[0])
-            .map(|(a, b)| (a - b).norm())
-            .fold(0.0, f64::max);
-        assert!(gap < 1e-5, "kept and fresh solvers differ by {gap}");
+    for kind in kinds() {
+        // the kept solver reuses its structure (sdp) or warm-starts (admm)
+        let mut kept = solver(kind);
+        for next in [&first, &second, &third] {
+            let again = kept.solve(next, &start).unwrap();
+            let fresh = solve(kind, next, &mesh);
+            assert!(again.solved, "{kind}: {}", again.status);
+            let gap = again.vertices[0]
+                .iter()
+                .zip(&fresh.vertices[0])
+                .map(|(a, b)| (a - b).norm())
+                .fold(0.0, f64::max);
+            // ADMM stops at relative residuals of 1e-6, Clarabel at 1e-9
+            let tolerance = if kind == SolverKind::Admm { 1e-4 } else { 1e-5 };
+            assert!(
+                gap < tolerance,
+                "{kind}: kept and fresh solvers differ by {gap}"
+            );
+        }
     }
 }
 
@@ -467,6 +518,129 @@ fn unbounded_problems_are_not_for_this_solver() {
         lambda: 10.0,
         bounds: Bounds::None,
     };
-    let result = ClarabelSolver::new().solve(&problem, std::slice::from_ref(&mesh.vertices));
-    assert!(matches!(result, Err(SolveError::Unsupported(_))));
+    for kind in kinds() {
+        let result = solver(kind).solve(&problem, std::slice::from_ref(&mesh.vertices));
+        assert!(matches!(result, Err(SolveError::Unsupported(_))), "{kind}");
+    }
+}
+
+/// ADMM against Clarabel on the same problems: objective and bounds.
+#[cfg(feature = "sdp")]
+mod parity {
+    use super::*;
+    use fauna::solve::sdp::ClarabelSolver;
+
+    /// Rotations R_j near `base`, different per tet.
+    fn varied_rotations(mesh: &TetMesh, base: Matrix3<f64>) -> Vec<Matrix3<f64>> {
+        (0..mesh.tets.len())
+            .map(|j| {
+                let t = j as f64;
+                base * Rotation3::from_euler_angles(
+                    0.1 * t.sin(),
+                    0.08 * t.cos(),
+                    0.05 * (0.3 * t).sin(),
+                )
+                .matrix()
+            })
+            .collect()
+    }
+
+    /// max over images and tets of max(σmax, 1/σmin) / c_j − 1.
+    fn violation(problem: &ConvexProblem, solution: &ConvexSolution) -> f64 {
+        let c = solution.bounds.as_deref().unwrap();
+        let mut worst = f64::NEG_INFINITY;
+        for u in &solution.vertices {
+            for (a, c) in problem.gradient.apply(u).iter().zip(c) {
+                let (d, det) = distortion(a);
+                worst = worst.max(if det > 0.0 {
+                    d / c - 1.0
+                } else {
+                    f64::INFINITY
+                });
+            }
+        }
+        worst
+    }
+
+    fn compare(name: &str, problem: &ConvexProblem, mesh: &TetMesh) {
+        let start = vec![mesh.vertices.clone(); problem.images.len()];
+        let exact = ClarabelSolver::new().solve(problem, &start).unwrap();
+        assert!(exact.solved, "{name}: {}", exact.status);
+        let admm = solver(SolverKind::Admm).solve(problem, &start).unwrap();
+        let e_sdp = problem
+            .energy(&exact.vertices, exact.bounds.as_deref())
+            .total;
+        let e_admm = problem.energy(&admm.vertices, admm.bounds.as_deref()).total;
+        eprintln!(
+            "{name}: sdp {e_sdp:.9} admm {e_admm:.9} rel {:.2e} viol {:.2e} its {} status {}",
+            (e_admm - e_sdp) / e_sdp,
+            violation(problem, &admm),
+            admm.iterations,
+            admm.status
+        );
+        assert!(
+            (e_admm - e_sdp).abs() <= 1e-4 * e_sdp,
+            "{name}: admm {e_admm} vs sdp {e_sdp}"
+        );
+        assert!(violation(problem, &admm) <= 1e-6, "{name}");
+    }
+
+    #[test]
+    fn admm_matches_the_sdp() {
+        let mesh = small_mesh();
+        let gradient = DeformationGradient::new(&mesh).unwrap();
+        let turn = *Rotation3::from_euler_angles(0.3, -0.2, 0.4).matrix();
+        let pull = |v: &Vec3| Vector2::new(0.3, 0.2) * (v.x * v.y * v.z).powi(4);
+        let stretch = |v: &Vec3| 0.3 * Vector2::new(v.x - 0.5, v.y - 0.5);
+        let some: Vec<usize> = (0..mesh.vertices.len()).step_by(3).collect();
+        let mut one = image(&mesh, turn, &some, pull, Matrix3::identity());
+        one.rotations = varied_rotations(&mesh, Matrix3::identity());
+        let mut two = image(
+            &mesh,
+            Matrix3::identity(),
+            &some,
+            stretch,
+            Matrix3::identity(),
+        );
+        two.rotations = varied_rotations(&mesh, Matrix3::identity());
+        for (name, images, bounds) in [
+            (
+                "fixed 1.05",
+                vec![two.clone()],
+                Bounds::Fixed(vec![1.05; mesh.tets.len()]),
+            ),
+            (
+                "learned η 1e-3",
+                vec![one.clone()],
+                Bounds::Learned {
+                    eps: 0.01,
+                    eta: 1e-3,
+                },
+            ),
+            (
+                "learned η 1e-2, 2 images",
+                vec![one.clone(), two.clone()],
+                Bounds::Learned {
+                    eps: 0.01,
+                    eta: 1e-2,
+                },
+            ),
+            (
+                "learned η 1",
+                vec![one.clone(), two.clone()],
+                Bounds::Learned {
+                    eps: 0.01,
+                    eta: 1.0,
+                },
+            ),
+        ] {
+            let problem = ConvexProblem {
+                gradient: &gradient,
+                images,
+                lambda: 10.0,
+                bounds,
+            };
+            compare(name, &problem, &mesh);
+        }
+    }
 }

@@ -1,0 +1,500 @@
+//! fauna's own solver of the convex problem (DESIGN.md §3.6 `admm`):
+//! the alternating direction method of multipliers on the splitting
+//! P_ij = A_ij(U_i), Q_ij = A_ij(U_i), with P_ij in the spectral ball
+//! {σmax ≤ c_j} and Q_ij in the cone {sym(R_ijᵀQ) ⪰ I/c_j} of
+//! [`projection`]: the same feasible set as the SDP (eqn:opt_convex), so
+//! both solvers solve the same program.
+//!
+//! With the objective scaled by N (Σᵢ fᵢ + Nη‖s‖₁), scaled duals W, V and
+//! the penalty ρ_j = ρ w_j (the tets' ARAP weights), one iteration is
+//! 1. U-step, per image, one solve with the prefactored
+//!    (1 + ρ) GᵀWG ⊗ I + λ (positions) + (pin) [`ImageSystem`], targets
+//!    (R_ij + ρ B_ij) / (1 + ρ), B_ij = ((P − W) + (Q − V)) / 2;
+//! 2. (P, Q, s)-step, per tet over all images, exact: c_j minimises
+//!    Nη c + ρ_j/2 Σᵢ dist²(A_ij + W_ij, ball(c)) + dist²(A_ij + V_ij, cone(1/c))
+//!    ([`projection::optimal_bound`]; c_j fixed for `Bounds::Fixed`), then P, Q
+//!    are the projections;
+//! 3. W += A − P, V += A − Q.
+//!
+//! The iteration is a fixed-point map of (P, Q, W, V), accelerated by
+//! [`anderson`] with the safeguard of Zhang et al. 2019: an extrapolated
+//! point whose combined residual is worse than the last plain step's is
+//! dropped for that step.
+//!
+//! It stops when the primal residual ‖A − (P, Q)‖ and the dual residual
+//! ρ‖Δ(P, Q)‖ (w-weighted) are below `tolerance` relative to ‖A‖ and ‖ρ(W, V)‖
+//! and every tet meets its bound. A fixed bound c_j that the iterate still
+//! overshoots is aimed a little lower inside the solver, so the returned U
+//! meets the caller's c_j to `bound_tolerance`; a learned c_j is finally
+//! raised to the distortion the tet has, so every returned bound holds.
+//!
+//! ρ follows residual balancing in both directions (the sets are convex, so
+//! lowering it is as safe as raising it; measured on the `prior` ramp, a ρ
+//! that could only grow stayed at the ~5,000 the rigid first step needed
+//! and the later steps then hit the iteration limit), refactoring when it
+//! changes. The splits, duals and ρ are kept between calls of the same
+//! shape: the outer iterations and η steps of a fit change the problem a
+//! little, so each solve starts where the last one ended.
+
+pub mod anderson;
+pub mod projection;
+
+use super::normal::{ArapLaplacian, ImageSystem};
+use super::{Bounds, ConvexProblem, ConvexSolution, ConvexSolver, SolveError};
+use crate::mesh::Vec3;
+use anderson::Anderson;
+use nalgebra::Matrix3;
+use projection::{optimal_bound, ConePart, SpectralPart};
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// The parameters of [`AdmmSolver`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdmmSettings {
+    /// The initial penalty ρ, relative to the ARAP weight.
+    pub rho: f64,
+    /// ρ stays within [min_rho, max_rho].
+    pub min_rho: f64,
+    pub max_rho: f64,
+    /// Relative primal and dual residual tolerance.
+    pub tolerance: f64,
+    /// The largest accepted relative violation of a fixed bound c_j.
+    pub bound_tolerance: f64,
+    pub max_iterations: usize,
+    /// Anderson acceleration's memory (0: plain ADMM).
+    pub memory: usize,
+}
+
+impl Default for AdmmSettings {
+    /// The fits' settings: residuals to 1e-4, plain ADMM (measured on
+    /// 10 images × 1,567 tets, Anderson's extrapolation cost more time per
+    /// iteration than it saved in iterations).
+    fn default() -> Self {
+        AdmmSettings {
+            rho: 10.0,
+            min_rho: 1e-2,
+            max_rho: 1e6,
+            tolerance: 1e-4,
+            bound_tolerance: 1e-6,
+            max_iterations: 5000,
+            memory: 0,
+        }
+    }
+}
+
+impl AdmmSettings {
+    /// Residuals to 1e-6 with Anderson acceleration (memory 6), for
+    /// comparisons with the SDP: its slow tail is where extrapolation pays.
+    pub fn precise() -> AdmmSettings {
+        AdmmSettings {
+            tolerance: 1e-6,
+            max_iterations: 20000,
+            memory: 6,
+            ..AdmmSettings::default()
+        }
+    }
+}
+
+/// The `admm` solver; keeps its splits between calls (a warm start).
+#[derive(Debug, Default, Clone)]
+pub struct AdmmSolver {
+    pub settings: AdmmSettings,
+    warm: Option<WarmStart>,
+}
+
+impl AdmmSolver {
+    pub fn new(settings: AdmmSettings) -> AdmmSolver {
+        AdmmSolver {
+            settings,
+            warm: None,
+        }
+    }
+}
+
+/// One (image, tet)'s split copies P, Q and their scaled duals W, V.
+#[derive(Debug, Clone, Copy)]
+struct Split {
+    p: Matrix3<f64>,
+    q: Matrix3<f64>,
+    dual_p: Matrix3<f64>,
+    dual_q: Matrix3<f64>,
+}
+
+/// The ADMM state, tet-major: split (i, j) at j · N + i.
+type State = Vec<Split>;
+
+fn flatten(state: &[Split]) -> Vec<f64> {
+    state
+        .iter()
+        .flat_map(|s| [s.p, s.q, s.dual_p, s.dual_q])
+        .flat_map(|m| m.as_slice().to_vec())
+        .collect()
+}
+
+fn unflatten(values: &[f64]) -> State {
+    values
+        .chunks_exact(36)
+        .map(|v| Split {
+            p: Matrix3::from_column_slice(&v[0..9]),
+            q: Matrix3::from_column_slice(&v[9..18]),
+            dual_p: Matrix3::from_column_slice(&v[18..27]),
+            dual_q: Matrix3::from_column_slice(&v[27..36]),
+        })
+        .collect()
+}
+
+#[derive(Debug, Clone)]
+struct WarmStart {
+    /// (tet vertices, tets, images) of the problem the state belongs to.
+    shape: (usize, usize, usize),
+    rho: f64,
+    state: State,
+}
+
+/// Sums over one (P, Q)-step for the stopping test.
+#[derive(Debug, Clone, Copy, Default)]
+struct Residuals {
+    /// Σ w (‖A − P‖² + ‖A − Q‖²)
+    primal: f64,
+    /// Σ w (‖ΔP‖² + ‖ΔQ‖²)
+    change: f64,
+    /// Σ w ‖A‖²
+    size: f64,
+    /// Σ w (‖W‖² + ‖V‖²)
+    duals: f64,
+}
+
+impl std::ops::Add for Residuals {
+    type Output = Residuals;
+    fn add(self, o: Residuals) -> Residuals {
+        Residuals {
+            primal: self.primal + o.primal,
+            change: self.change + o.change,
+            size: self.size + o.size,
+            duals: self.duals + o.duals,
+        }
+    }
+}
+
+/// The bounds of a solve: fixed c_j, or learned with floor 1 + ε and
+/// penalty Nη per unit of c.
+#[derive(Debug, Clone, Copy)]
+enum BoundRule<'a> {
+    Fixed(&'a [f64]),
+    Learned { floor: f64, penalty: f64 },
+}
+
+/// One ADMM iteration's output.
+struct Step {
+    vertices: Vec<Vec<Vec3>>,
+    gradients: Vec<Vec<Matrix3<f64>>>,
+    state: State,
+    sums: Residuals,
+}
+
+/// What one iteration needs besides its state.
+struct Iteration<'a, 'p> {
+    problem: &'a ConvexProblem<'p>,
+    systems: Vec<ImageSystem>,
+    rho: f64,
+    rule: BoundRule<'a>,
+}
+
+impl Iteration<'_, '_> {
+    /// One ADMM iteration from `state`; `bounds` are the c_j of the
+    /// (P, Q)-step: updated for learned bounds, the aimed-at ones for fixed.
+    fn run(&self, state: &[Split], bounds: &mut [f64]) -> Result<Step, SolveError> {
+        let (problem, rho) = (self.problem, self.rho);
+        let gradient = problem.gradient;
+        let (m, images) = (gradient.tets(), problem.images.len());
+        // 1. U-step
+        let vertices = problem
+            .images
+            .par_iter()
+            .zip(&self.systems)
+            .enumerate()
+            .map(|(i, (image, system))| {
+                let targets: Vec<Matrix3<f64>> = (0..m)
+                    .map(|j| {
+                        let z = &state[j * images + i];
+                        let b = (z.p - z.dual_p + z.q - z.dual_q) * 0.5;
+                        (image.rotations[j] + b * rho) / (1.0 + rho)
+                    })
+                    .collect();
+                system.solve(gradient, &targets)
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let gradients: Vec<Vec<Matrix3<f64>>> =
+            vertices.par_iter().map(|u| gradient.apply(u)).collect();
+        // 2.–3. (P, Q, s)-step and dual update, per tet
+        let mut next = state.to_vec();
+        let sums = next
+            .par_chunks_mut(images)
+            .zip(bounds.par_iter_mut())
+            .enumerate()
+            .map(|(j, (tet, c))| {
+                let weight = gradient.weights[j];
+                let rotation = |i: usize| &problem.images[i].rotations[j];
+                let xp: Vec<Matrix3<f64>> = (0..images)
+                    .map(|i| gradients[i][j] + tet[i].dual_p)
+                    .collect();
+                let xq: Vec<Matrix3<f64>> = (0..images)
+                    .map(|i| gradients[i][j] + tet[i].dual_q)
+                    .collect();
+                let spectral: Vec<SpectralPart> = xp.iter().map(SpectralPart::of).collect();
+                let cone: Vec<ConePart> = (0..images)
+                    .map(|i| ConePart::of(&xq[i], rotation(i)))
+                    .collect();
+                if let BoundRule::Learned { floor, penalty } = self.rule {
+                    *c = optimal_bound(&spectral, &cone, rho * weight, penalty, floor);
+                }
+                let mut sums = Residuals::default();
+                for (i, split) in tet.iter_mut().enumerate() {
+                    let a = gradients[i][j];
+                    let p = spectral[i].project(&xp[i], *c);
+                    let q = cone[i].project(&xq[i], rotation(i), 1.0 / *c);
+                    split.dual_p += a - p;
+                    split.dual_q += a - q;
+                    sums = sums
+                        + Residuals {
+                            primal: weight * ((a - p).norm_squared() + (a - q).norm_squared()),
+                            change: weight
+                                * ((p - split.p).norm_squared() + (q - split.q).norm_squared()),
+                            size: weight * a.norm_squared(),
+                            duals: weight
+                                * (split.dual_p.norm_squared() + split.dual_q.norm_squared()),
+                        };
+                    split.p = p;
+                    split.q = q;
+                }
+                sums
+            })
+            .reduce(Residuals::default, |a, b| a + b);
+        Ok(Step {
+            vertices,
+            gradients,
+            state: next,
+            sums,
+        })
+    }
+}
+
+/// A cold start: P = Q = R_ij, no duals.
+fn cold_state(problem: &ConvexProblem) -> State {
+    let images = problem.images.len();
+    (0..problem.gradient.tets() * images)
+        .map(|k| {
+            let r = problem.images[k % images].rotations[k / images];
+            Split {
+                p: r,
+                q: r,
+                dual_p: Matrix3::zeros(),
+                dual_q: Matrix3::zeros(),
+            }
+        })
+        .collect()
+}
+
+impl ConvexSolver for AdmmSolver {
+    fn solve(
+        &mut self,
+        problem: &ConvexProblem,
+        _start: &[Vec<Vec3>],
+    ) -> Result<ConvexSolution, SolveError> {
+        let start = Instant::now();
+        let gradient = problem.gradient;
+        let (n, m, images) = (
+            gradient.operator.ncols(),
+            gradient.tets(),
+            problem.images.len(),
+        );
+        let rule = match &problem.bounds {
+            Bounds::None => return Err(SolveError::Unsupported("unbounded problems")),
+            Bounds::Fixed(c) if c.len() != m => {
+                return Err(SolveError::Unsupported("bounds that are not one per tet"))
+            }
+            Bounds::Fixed(c) => BoundRule::Fixed(c),
+            Bounds::Learned { eps, eta } => BoundRule::Learned {
+                floor: 1.0 + eps,
+                penalty: images as f64 * eta,
+            },
+        };
+        if images == 0 {
+            return Err(SolveError::Unsupported("a problem without images"));
+        }
+        if problem.images.iter().any(|i| i.rotations.len() != m) {
+            return Err(SolveError::Unsupported(
+                "rotations that are not one per tet",
+            ));
+        }
+        let settings = self.settings;
+        let shape = (n, m, images);
+        let (rho, mut state) = match self.warm.take() {
+            Some(warm) if warm.shape == shape => (warm.rho, warm.state),
+            _ => (settings.rho, cold_state(problem)),
+        };
+        let laplacian = ArapLaplacian::new(gradient);
+        let factor = |rho: f64| {
+            problem
+                .images
+                .par_iter()
+                .map(|image| ImageSystem::new(&laplacian, n, image, problem.lambda, 1.0 + rho))
+                .collect::<Result<Vec<_>, _>>()
+        };
+        let mut iteration = Iteration {
+            problem,
+            systems: factor(rho)?,
+            rho,
+            rule,
+        };
+        let mut bounds: Vec<f64> = match rule {
+            BoundRule::Fixed(c) => c.to_vec(),
+            BoundRule::Learned { floor, .. } => vec![floor; m],
+        };
+        let mut anderson = Anderson::new(settings.memory);
+        // the plain step from the last accepted state, and its combined residual
+        let mut fallback: Option<(State, f64)> = None;
+        let mut accelerated = false;
+        let mut status = "MaxIterations";
+        let mut iterations = 0;
+        let mut last: Option<Step> = None;
+        while iterations < settings.max_iterations.max(1) {
+            iterations += 1;
+            let step = iteration.run(&state, &mut bounds)?;
+            let rho = iteration.rho;
+            // ‖A − Z‖² + ‖ΔZ‖², non-increasing along plain ADMM (He & Yuan 2015)
+            let combined = step.sums.primal + step.sums.change;
+            if let (true, Some((plain, best))) = (accelerated, &fallback) {
+                if combined > *best {
+                    // the extrapolation did worse than plain ADMM: take the plain step
+                    state = plain.clone();
+                    anderson.reset();
+                    accelerated = false;
+                    continue;
+                }
+            }
+            let primal = step.sums.primal.sqrt();
+            let dual = rho * step.sums.change.sqrt();
+            let primal_tol = settings.tolerance * step.sums.size.sqrt();
+            let dual_tol =
+                settings.tolerance * step.sums.size.sqrt().max(rho * step.sums.duals.sqrt());
+            let mut restart = false;
+            if primal <= primal_tol && dual <= dual_tol {
+                match rule {
+                    BoundRule::Learned { .. } => {
+                        status = "Solved";
+                        last = Some(step);
+                        break;
+                    }
+                    BoundRule::Fixed(c) => {
+                        // small residuals, but the iterate may still exceed a
+                        // bound slightly: aim those tets a little lower
+                        let mut met = true;
+                        let distortion = tet_distortion(&step.gradients);
+                        for ((d, c), aim) in distortion.iter().zip(c).zip(&mut bounds) {
+                            let excess = d / c - 1.0;
+                            if excess > settings.bound_tolerance {
+                                met = false;
+                                *aim = (*aim / (1.0 + (2.0 * excess).min(0.1))).max(1.0);
+                            }
+                        }
+                        if met {
+                            status = "Solved";
+                            last = Some(step);
+                            break;
+                        }
+                        restart = true;
+                    }
+                }
+            }
+            let mut next = step.state.clone();
+            // residual balancing (Boyd et al. 2011, §3.4.1), every 5 iterations
+            let lag = (primal / primal_tol) / (dual / dual_tol).max(1e-300);
+            let scale = if lag > 5.0 {
+                lag.sqrt().min(10.0).min(settings.max_rho / rho)
+            } else if lag < 0.2 {
+                lag.sqrt().max(0.1).max(settings.min_rho / rho)
+            } else {
+                1.0
+            };
+            if iterations % 5 == 0 && scale != 1.0 {
+                for split in &mut next {
+                    split.dual_p /= scale;
+                    split.dual_q /= scale;
+                }
+                iteration.rho = rho * scale;
+                iteration.systems = factor(iteration.rho)?;
+                restart = true;
+            }
+            if restart || settings.memory == 0 {
+                anderson.reset();
+                fallback = None;
+                accelerated = false;
+                state = next;
+            } else {
+                fallback = Some((next.clone(), combined));
+                state = unflatten(&anderson.next(&flatten(&state), flatten(&next)));
+                accelerated = true;
+            }
+            last = Some(step);
+        }
+        let step = last.expect("at least one iteration");
+        if status == "MaxIterations" {
+            let (primal, dual) = (
+                step.sums.primal.sqrt(),
+                iteration.rho * step.sums.change.sqrt(),
+            );
+            let scale = 10.0 * settings.tolerance * step.sums.size.sqrt();
+            if primal <= scale
+                && dual
+                    <= scale.max(10.0 * settings.tolerance * iteration.rho * step.sums.duals.sqrt())
+            {
+                status = "AlmostSolved";
+            }
+        }
+        match rule {
+            // every bound holds: c_j ≥ the distortion tet j has in every image
+            BoundRule::Learned { .. } => {
+                for (c, d) in bounds.iter_mut().zip(tet_distortion(&step.gradients)) {
+                    if d.is_finite() {
+                        *c = c.max(d);
+                    }
+                }
+            }
+            BoundRule::Fixed(c) => bounds = c.to_vec(),
+        }
+        self.warm = Some(WarmStart {
+            shape,
+            rho: iteration.rho,
+            state: step.state,
+        });
+        Ok(ConvexSolution {
+            vertices: step.vertices,
+            bounds: Some(bounds),
+            status: status.into(),
+            solved: status != "MaxIterations",
+            iterations,
+            seconds: start.elapsed().as_secs_f64(),
+        })
+    }
+}
+
+/// Per tet, max over images of max(σmax, 1/σmin) (∞ for a flip).
+fn tet_distortion(gradients: &[Vec<Matrix3<f64>>]) -> Vec<f64> {
+    let tets = gradients.first().map_or(0, Vec::len);
+    (0..tets)
+        .into_par_iter()
+        .map(|j| {
+            gradients
+                .iter()
+                .map(|a| {
+                    if a[j].determinant() <= 0.0 {
+                        return f64::INFINITY;
+                    }
+                    let s = a[j].singular_values();
+                    s.max().max(1.0 / s.min())
+                })
+                .fold(0.0, f64::max)
+        })
+        .collect()
+}

@@ -1,0 +1,280 @@
+//! The per-tet sets of the convex problem and their Euclidean projections:
+//! the ADMM counterpart of the SDP's cones.
+//!
+//! For a tet with rotation R and bound c the SDP's feasible set is
+//!
+//! K(R, c) = { A : σmax(A) ≤ c }  ∩  { A : sym(RᵀA) ⪰ I / c },
+//!
+//! the 6×6 LMI (with Γ ≤ c) and the 3×3 LMI with its SOC (γ ≥ 1/c) of
+//! eqn:opt_convex. ADMM keeps one copy of A per set (P in the spectral ball,
+//! Q in the shifted cone) because each has a closed-form projection:
+//! - the spectral ball: clamp the singular values at c;
+//! - the cone: in the frame R, keep the skew part of RᵀA and raise the
+//!   eigenvalues of its symmetric part to 1/c.
+//!
+//! Both sets are convex (so ADMM converges for every penalty ρ), and since
+//! ‖Ax‖ ≥ xᵀRᵀAx ≥ 1/c for unit x, every A in K(R, c) has
+//! 1/c ≤ σmin ≤ σmax ≤ c and det A > 0: the bound of the paper, with no flips.
+
+use nalgebra::{Matrix3, Vector3};
+
+/// The singular value decomposition of one tet's spectral copy.
+#[derive(Debug, Clone, Copy)]
+pub struct SpectralPart {
+    pub sigma: Vector3<f64>,
+    u: Matrix3<f64>,
+    v_t: Matrix3<f64>,
+}
+
+impl SpectralPart {
+    pub fn of(x: &Matrix3<f64>) -> SpectralPart {
+        let svd = x.svd(true, true);
+        SpectralPart {
+            sigma: svd.singular_values,
+            u: svd.u.expect("u requested"),
+            v_t: svd.v_t.expect("v_t requested"),
+        }
+    }
+
+    /// The projection of x (the decomposed matrix) onto {σmax ≤ c}.
+    pub fn project(&self, x: &Matrix3<f64>, c: f64) -> Matrix3<f64> {
+        let mut p = *x;
+        for k in 0..3 {
+            let excess = self.sigma[k] - c;
+            if excess > 0.0 {
+                p -= self.u.column(k) * self.v_t.row(k) * excess;
+            }
+        }
+        p
+    }
+}
+
+/// The eigendecomposition of sym(RᵀX) for one tet's cone copy X.
+#[derive(Debug, Clone, Copy)]
+pub struct ConePart {
+    pub mu: Vector3<f64>,
+    vectors: Matrix3<f64>,
+}
+
+impl ConePart {
+    pub fn of(x: &Matrix3<f64>, rotation: &Matrix3<f64>) -> ConePart {
+        let y = rotation.transpose() * x;
+        let eigen = ((y + y.transpose()) * 0.5).symmetric_eigen();
+        ConePart {
+            mu: eigen.eigenvalues,
+            vectors: eigen.eigenvectors,
+        }
+    }
+
+    /// The projection of x onto {sym(RᵀA) ⪰ γ I}.
+    pub fn project(&self, x: &Matrix3<f64>, rotation: &Matrix3<f64>, gamma: f64) -> Matrix3<f64> {
+        let mut raise = Matrix3::zeros();
+        for k in 0..3 {
+            let deficit = gamma - self.mu[k];
+            if deficit > 0.0 {
+                let v = self.vectors.column(k);
+                raise += v * v.transpose() * deficit;
+            }
+        }
+        x + rotation * raise
+    }
+}
+
+/// The c ≥ `lower` minimising
+///
+/// penalty · c + weight/2 · Σ [ Σₖ (σ_k − c)₊² + Σₖ (μ_k − 1/c)₋² ]
+///
+/// over the parts of one tet in every image: the exact (Z, s)-step of
+/// `Bounds::Learned` (penalty = Nη, weight = ρ w_j). Each term is convex in
+/// c > 0, so the derivative is increasing: c = `lower` when it is ≥ 0 there,
+/// else its root, found by Newton steps safeguarded by bisection.
+pub fn optimal_bound(
+    spectral: &[SpectralPart],
+    cone: &[ConePart],
+    weight: f64,
+    penalty: f64,
+    lower: f64,
+) -> f64 {
+    let slope = |c: f64| {
+        let (mut d, mut dd) = (penalty, 0.0);
+        for part in spectral {
+            for &s in part.sigma.iter() {
+                if s > c {
+                    d -= weight * (s - c);
+                    dd += weight;
+                }
+            }
+        }
+        let g = 1.0 / c;
+        for part in cone {
+            for &mu in part.mu.iter() {
+                if mu < g {
+                    // d/dc (g − μ)² / 2 = −(g − μ) g²
+                    d -= weight * (g - mu) * g * g;
+                    dd += weight * (g.powi(4) + 2.0 * (g - mu) * g.powi(3));
+                }
+            }
+        }
+        (d, dd)
+    };
+    if slope(lower).0 >= 0.0 {
+        return lower;
+    }
+    let (mut lo, mut hi) = (lower, lower * 2.0);
+    while slope(hi).0 < 0.0 && hi < 1e12 {
+        lo = hi;
+        hi *= 2.0;
+    }
+    let mut c = hi;
+    for _ in 0..100 {
+        let (d, dd) = slope(c);
+        if d.abs() <= 1e-14 * penalty.max(1e-300) {
+            return c;
+        }
+        if d < 0.0 {
+            lo = c;
+        } else {
+            hi = c;
+        }
+        let newton = c - d / dd;
+        c = if dd > 0.0 && newton > lo && newton < hi {
+            newton
+        } else {
+            0.5 * (lo + hi)
+        };
+        if hi - lo <= 1e-15 * hi {
+            break;
+        }
+    }
+    c
+}
+
+/// max(σmax(A), 1 / λmin(sym(RᵀA))): the smallest c with A ∈ K(R, c)
+/// (∞ when sym(RᵀA) is not positive definite).
+pub fn cone_distortion(a: &Matrix3<f64>, rotation: &Matrix3<f64>) -> f64 {
+    let sigma_max = a.singular_values().max();
+    let y = rotation.transpose() * a;
+    let mu_min = ((y + y.transpose()) * 0.5).symmetric_eigenvalues().min();
+    if mu_min > 0.0 {
+        sigma_max.max(1.0 / mu_min)
+    } else {
+        f64::INFINITY
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Rotation3;
+    use rand::rngs::ChaCha8Rng;
+    use rand::{RngExt, SeedableRng};
+
+    fn random_matrix(rng: &mut ChaCha8Rng, scale: f64) -> Matrix3<f64> {
+        Matrix3::from_fn(|_, _| rng.random_range(-scale..scale))
+    }
+
+    fn in_set(a: &Matrix3<f64>, r: &Matrix3<f64>, c: f64, tol: f64) -> bool {
+        cone_distortion(a, r) <= c * (1.0 + tol)
+    }
+
+    #[test]
+    fn projections_land_in_their_sets_and_fix_their_points() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let r = *Rotation3::from_euler_angles(0.4, -0.3, 1.1).matrix();
+        for _ in 0..200 {
+            let x = r + random_matrix(&mut rng, 0.8);
+            let c = rng.random_range(1.0..2.0);
+            let p = SpectralPart::of(&x).project(&x, c);
+            assert!(p.singular_values().max() <= c * (1.0 + 1e-12));
+            assert!((SpectralPart::of(&p).project(&p, c) - p).norm() < 1e-12);
+            let q = ConePart::of(&x, &r).project(&x, &r, 1.0 / c);
+            assert!(ConePart::of(&q, &r).mu.min() >= 1.0 / c - 1e-12);
+            assert!((ConePart::of(&q, &r).project(&q, &r, 1.0 / c) - q).norm() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn projections_are_nearest_points() {
+        // no feasible point is closer than the projection (convex sets)
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let r = *Rotation3::from_euler_angles(-0.2, 0.9, 0.3).matrix();
+        let c = 1.3;
+        for _ in 0..50 {
+            let x = r * 1.6 + random_matrix(&mut rng, 1.0);
+            let p = SpectralPart::of(&x).project(&x, c);
+            let q = ConePart::of(&x, &r).project(&x, &r, 1.0 / c);
+            for _ in 0..200 {
+                let y = p + random_matrix(&mut rng, 0.3);
+                if y.singular_values().max() <= c {
+                    assert!((x - p).norm() <= (x - y).norm() + 1e-12);
+                }
+                let z = q + random_matrix(&mut rng, 0.3);
+                if ConePart::of(&z, &r).mu.min() >= 1.0 / c {
+                    assert!((x - q).norm() <= (x - z).norm() + 1e-12);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_cone_bounds_both_singular_values_and_forbids_flips() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let r = *Rotation3::from_euler_angles(1.0, 0.2, -0.7).matrix();
+        let reflection = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0));
+        assert_eq!(cone_distortion(&(r * reflection), &r), f64::INFINITY);
+        for _ in 0..500 {
+            let a = r + random_matrix(&mut rng, 0.5);
+            let c = cone_distortion(&a, &r);
+            if c.is_finite() {
+                let s = a.singular_values();
+                assert!(s.max() <= c * (1.0 + 1e-12) && s.min() >= (1.0 - 1e-12) / c);
+                assert!(a.determinant() > 0.0);
+                assert!(in_set(&a, &r, c, 1e-12));
+            }
+        }
+    }
+
+    #[test]
+    fn the_bound_minimises_the_one_dimensional_objective() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let r = *Rotation3::from_euler_angles(0.1, 0.2, 0.3).matrix();
+        for trial in 0..40 {
+            let images = 1 + trial % 5;
+            let xs: Vec<Matrix3<f64>> = (0..images)
+                .map(|_| r * (1.0 + rng.random_range(-0.6..0.6)) + random_matrix(&mut rng, 0.4))
+                .collect();
+            let spectral: Vec<SpectralPart> = xs.iter().map(SpectralPart::of).collect();
+            let cone: Vec<ConePart> = xs.iter().map(|x| ConePart::of(x, &r)).collect();
+            let (weight, penalty, lower) = (rng.random_range(0.1..10.0), 0.3, 1.01);
+            let objective = |c: f64| {
+                let mut f = penalty * c;
+                for (x, (sp, co)) in xs.iter().zip(spectral.iter().zip(&cone)) {
+                    f += weight / 2.0 * (x - sp.project(x, c)).norm_squared();
+                    f += weight / 2.0 * (x - co.project(x, &r, 1.0 / c)).norm_squared();
+                }
+                f
+            };
+            let best = optimal_bound(&spectral, &cone, weight, penalty, lower);
+            assert!(best >= lower);
+            let f_best = objective(best);
+            for k in 0..=400 {
+                let c = lower + k as f64 * 0.01;
+                assert!(
+                    f_best <= objective(c) + 1e-12,
+                    "trial {trial}: c {best} vs {c}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_large_penalty_keeps_the_bound_at_its_floor() {
+        let x = Matrix3::identity() * 1.5;
+        let spectral = [SpectralPart::of(&x)];
+        let cone = [ConePart::of(&x, &Matrix3::identity())];
+        assert_eq!(optimal_bound(&spectral, &cone, 1.0, 100.0, 1.01), 1.01);
+        // and a tiny one lets it reach the stretch
+        let c = optimal_bound(&spectral, &cone, 1.0, 1e-9, 1.01);
+        assert!((c - 1.5).abs() < 1e-6, "{c}");
+    }
+}
