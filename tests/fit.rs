@@ -255,11 +255,19 @@ fn a_stiffness_file_is_a_prior_only_for_its_own_tet_mesh() {
     assert!(err.contains("another tet mesh"), "{err}");
 }
 
-#[cfg(feature = "sdp")]
 mod bounded {
     use super::*;
-    use fauna::solve::sdp::ClarabelSolver;
+    use fauna::solve::admm::AdmmSolver;
+    use fauna::solve::SolverKind;
     use fauna::tet::deform::DeformationGradient;
+
+    /// Every bounded solver in this build, with the fits' settings.
+    fn solvers() -> Vec<(SolverKind, Box<dyn ConvexSolver + Send>)> {
+        SolverKind::ALL
+            .into_iter()
+            .filter_map(|k| k.bounded_solver().ok().map(|s| (k, s)))
+            .collect()
+    }
 
     /// max(σmax, 1/σmin) / c_j over all images and tets, and the flips.
     fn worst_distortion(template: &PreparedTemplate, result: &FitResult) -> (f64, usize) {
@@ -289,30 +297,32 @@ mod bounded {
         let (data, template) = dataset();
         let annotations = annotate(&rigid_copies(&data.template.mesh, 2));
         let prior = vec![1.2; template.tets.tets.len()];
-        for mode in [Mode::Uniform, Mode::Proposed, Mode::Prior] {
-            let (result, records) = run(
-                template,
-                &annotations,
-                mode,
-                Some(&prior),
-                &quick(),
-                &mut ClarabelSolver::default(),
-            )
-            .unwrap();
-            for image in &result.images {
+        for (kind, mut solver) in solvers() {
+            for mode in [Mode::Uniform, Mode::Proposed, Mode::Prior] {
+                let (result, records) = run(
+                    template,
+                    &annotations,
+                    mode,
+                    Some(&prior),
+                    &quick(),
+                    solver.as_mut(),
+                )
+                .unwrap();
+                for image in &result.images {
+                    assert!(
+                        image.reprojection_rmse_px < 1e-3,
+                        "{kind} {mode} {}: {}",
+                        image.id,
+                        image.reprojection_rmse_px
+                    );
+                }
+                let last = records.last().unwrap();
                 assert!(
-                    image.reprojection_rmse_px < 1e-3,
-                    "{mode} {}: {}",
-                    image.id,
-                    image.reprojection_rmse_px
+                    last.max_distortion <= 1.0 + 1e-4,
+                    "{kind} {mode}: {}",
+                    last.max_distortion
                 );
             }
-            let last = records.last().unwrap();
-            assert!(
-                last.max_distortion <= 1.0 + 1e-4,
-                "{mode}: {}",
-                last.max_distortion
-            );
         }
     }
 
@@ -321,34 +331,51 @@ mod bounded {
         let (data, template) = dataset();
         let posed: Vec<SurfaceMesh> = data.poses.iter().take(3).map(|p| p.mesh.clone()).collect();
         let annotations = annotate(&posed);
-        for mode in [Mode::Uniform, Mode::Proposed] {
-            let (result, _) = run(
-                template,
-                &annotations,
-                mode,
-                None,
-                &quick(),
-                &mut ClarabelSolver::default(),
-            )
-            .unwrap();
-            let (worst, flips) = worst_distortion(template, &result);
-            assert!(worst <= 1.0 + 1e-4, "{mode}: distortion over bound {worst}");
-            assert_eq!(flips, 0, "{mode}");
+        for (kind, mut solver) in solvers() {
+            for mode in [Mode::Uniform, Mode::Proposed] {
+                let (result, _) = run(
+                    template,
+                    &annotations,
+                    mode,
+                    None,
+                    &quick(),
+                    solver.as_mut(),
+                )
+                .unwrap();
+                let (worst, flips) = worst_distortion(template, &result);
+                assert!(
+                    worst <= 1.0 + 1e-4,
+                    "{kind} {mode}: distortion over bound {worst}"
+                );
+                assert_eq!(flips, 0, "{kind} {mode}");
+            }
         }
     }
 
+    /// A finer template than [`dataset`]'s, for the learned stiffness.
+    fn fine_template() -> PreparedTemplate {
+        let (data, _) = dataset();
+        let params = PrepareParams {
+            target_tets: FINE_TETS,
+            ..PrepareParams::default()
+        };
+        prepare(&data.template.mesh, None, &params, Vec::new()).unwrap()
+    }
+
+    const FINE_TETS: usize = 1000;
+
     #[test]
-    #[ignore = "fails with the default η schedule: s spreads over the body (joints 0.33 vs rest 0.29 on 6 poses); needs the calibration of issue 6, and takes minutes with the SDP"]
     fn learned_stiffness_goes_to_the_joints() {
-        let (data, template) = dataset();
+        let (data, _) = dataset();
+        let template = fine_template();
         let posed: Vec<SurfaceMesh> = data.poses.iter().take(6).map(|p| p.mesh.clone()).collect();
         let (result, _) = run(
-            template,
+            &template,
             &annotate(&posed),
             Mode::Proposed,
             None,
-            &quick(),
-            &mut ClarabelSolver::default(),
+            &FitParams::default(),
+            &mut AdmmSolver::default(),
         )
         .unwrap();
         // a tet is at a joint when its centroid's nearest template vertex is
@@ -376,6 +403,13 @@ mod bounded {
             }
         }
         let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len().max(1) as f64;
+        eprintln!(
+            "joints {} ({}) vs rest {} ({})",
+            mean(&joint),
+            joint.len(),
+            mean(&rest),
+            rest.len()
+        );
         assert!(!joint.is_empty() && !rest.is_empty());
         assert!(
             mean(&joint) >= 3.0 * mean(&rest),
@@ -389,29 +423,31 @@ mod bounded {
     fn a_prior_gives_the_prior_bounds() {
         let (data, template) = dataset();
         let posed: Vec<SurfaceMesh> = data.poses.iter().take(2).map(|p| p.mesh.clone()).collect();
-        let (learned, _) = run(
-            template,
-            &annotate(&posed),
-            Mode::Proposed,
-            None,
-            &quick(),
-            &mut ClarabelSolver::default(),
-        )
-        .unwrap();
         let new_image = annotate(&[data.poses[2].mesh.clone()]);
-        let (fitted, _) = run(
-            template,
-            &new_image,
-            Mode::Prior,
-            Some(&learned.bounds),
-            &quick(),
-            &mut ClarabelSolver::default(),
-        )
-        .unwrap();
-        for (a, b) in fitted.bounds.iter().zip(&learned.bounds) {
-            assert!((a - b.max(1.01)).abs() < 1e-9, "{a} vs {b}");
+        for (kind, mut solver) in solvers() {
+            let (learned, _) = run(
+                template,
+                &annotate(&posed),
+                Mode::Proposed,
+                None,
+                &quick(),
+                solver.as_mut(),
+            )
+            .unwrap();
+            let (fitted, _) = run(
+                template,
+                &new_image,
+                Mode::Prior,
+                Some(&learned.bounds),
+                &quick(),
+                kind.bounded_solver().unwrap().as_mut(),
+            )
+            .unwrap();
+            for (a, b) in fitted.bounds.iter().zip(&learned.bounds) {
+                assert!((a - b.max(1.01)).abs() < 1e-9, "{kind}: {a} vs {b}");
+            }
+            let (worst, flips) = worst_distortion(template, &fitted);
+            assert!(worst <= 1.0 + 1e-4 && flips == 0, "{kind}: {worst} {flips}");
         }
-        let (worst, flips) = worst_distortion(template, &fitted);
-        assert!(worst <= 1.0 + 1e-4 && flips == 0);
     }
 }

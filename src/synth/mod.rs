@@ -23,7 +23,7 @@ pub use pose::Pose;
 pub use skeleton::{Joint, Skeleton};
 pub use skinning::SkinWeights;
 
-use crate::annotations::{self, AnnotatedImage, Annotations, Click, ClickTarget};
+use crate::annotations::{self, Annotations};
 use crate::camera::CameraRecord;
 use crate::mesh::io::{write_glb, write_obj, GlbExtras};
 use crate::mesh::topology::{self, edge_report, face_components};
@@ -31,7 +31,7 @@ use crate::mesh::{SurfaceMesh, Vec3};
 use anyhow::Context;
 use rand::rngs::ChaCha8Rng;
 use rand::SeedableRng;
-use rand_distr::{Distribution, Normal};
+use rand_distr::Normal;
 use std::path::{Path, PathBuf};
 
 /// Marching-tetrahedra grid spacing (template units; the template's
@@ -215,34 +215,10 @@ pub fn generate(params: &SynthParams) -> Result<SynthDataset, SynthError> {
         let rng = &mut stream(params.seed, VIEW_STREAM, i);
         let camera = views::random_view(posed, rng);
         let vertices = views::stratified_vertices(&template.parts, params.clicks, rng);
-        let points: Vec<Vec3> = vertices
-            .iter()
-            .map(|&v| posed.positions[v as usize])
-            .collect();
-        let pixels: Vec<[f64; 2]> = points
-            .iter()
-            .map(|x| camera.project(x).map(|c| c + noise.sample(rng)))
-            .collect();
-        let id = format!("img-{i:03}");
-        cameras.push(CameraRecord {
-            id: id.clone(),
-            camera,
-            reprojection_rmse_px: camera.reprojection_rmse(&points, &pixels),
-        });
-        images.push(AnnotatedImage {
-            id,
-            width: Some(views::WIDTH),
-            height: Some(views::HEIGHT),
-            clicks: vertices
-                .iter()
-                .zip(&pixels)
-                .map(|(&v, p)| Click {
-                    target: ClickTarget::Vertex(v),
-                    x: p[0],
-                    y: p[1],
-                })
-                .collect(),
-        });
+        let (image, camera) =
+            views::annotated_view(format!("img-{i:03}"), posed, camera, &vertices, &noise, rng);
+        images.push(image);
+        cameras.push(camera);
         image_poses.push(pose);
     }
     Ok(SynthDataset {

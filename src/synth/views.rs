@@ -1,11 +1,13 @@
 //! Random weak-perspective views of a posed animal and stratified clicks.
 
 use super::body::BodyPart;
-use crate::camera::WeakPerspective;
+use crate::annotations::{AnnotatedImage, Click, ClickTarget};
+use crate::camera::{CameraRecord, WeakPerspective};
 use crate::mesh::{SurfaceMesh, Vec3};
 use nalgebra::{Matrix3, Rotation3};
 use rand::seq::{index, SliceRandom};
 use rand::{Rng, RngExt};
+use rand_distr::Distribution;
 
 /// Image size of the synthetic views, pixels.
 pub const WIDTH: u32 = 640;
@@ -58,6 +60,46 @@ pub fn look_at(mesh: &SurfaceMesh, azimuth: f64, elevation: f64) -> WeakPerspect
             0.5 * HEIGHT as f64 - scale * center[1],
         ],
     }
+}
+
+/// Image `id` of `posed` seen by `camera` with clicks on `vertices`, each
+/// pixel coordinate perturbed by `noise`, and the camera's record.
+pub fn annotated_view(
+    id: String,
+    posed: &SurfaceMesh,
+    camera: WeakPerspective,
+    vertices: &[u32],
+    noise: &impl Distribution<f64>,
+    rng: &mut impl Rng,
+) -> (AnnotatedImage, CameraRecord) {
+    let points: Vec<Vec3> = vertices
+        .iter()
+        .map(|&v| posed.positions[v as usize])
+        .collect();
+    let pixels: Vec<[f64; 2]> = points
+        .iter()
+        .map(|x| camera.project(x).map(|c| c + noise.sample(rng)))
+        .collect();
+    let record = CameraRecord {
+        id: id.clone(),
+        camera,
+        reprojection_rmse_px: camera.reprojection_rmse(&points, &pixels),
+    };
+    let image = AnnotatedImage {
+        id,
+        width: Some(WIDTH),
+        height: Some(HEIGHT),
+        clicks: vertices
+            .iter()
+            .zip(&pixels)
+            .map(|(&v, p)| Click {
+                target: ClickTarget::Vertex(v),
+                x: p[0],
+                y: p[1],
+            })
+            .collect(),
+    };
+    (image, record)
 }
 
 /// A view from a random azimuth (0-360°) and elevation (−15°..45°).
