@@ -12,9 +12,12 @@
 //!   truth and synthetic annotated views, for tests and the demo;
 //! - [`annotations`]: the `annotations.json` click format;
 //! - [`camera`]: the weak-perspective camera (eqn:camera);
-//! - [`prepare`]: template → normalised surface, tet mesh, embedding, report.
+//! - [`prepare`]: template → normalised surface, tet mesh, embedding, report;
+//! - [`service`] (feature `service`): `fauna serve`, the HTTP API and job
+//!   queue around [`fit`].
 //!
-//! Nothing here knows about HTTP or SQL.
+//! Apart from [`service`], which only calls into them, nothing here knows
+//! about HTTP or SQL.
 
 pub mod annotations;
 pub mod camera;
@@ -22,6 +25,8 @@ pub mod fit;
 pub mod fsutil;
 pub mod mesh;
 pub mod prepare;
+#[cfg(feature = "service")]
+pub mod service;
 pub mod solve;
 pub mod spatial;
 pub mod synth;

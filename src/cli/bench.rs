@@ -20,6 +20,10 @@ pub enum BenchCommand {
     /// Time a fit of the synthetic animal: wall time, peak memory, and the
     /// convex solves (count, iterations, seconds each).
     Fit(FitBench),
+    /// Latency of `GET /v1/jobs/{id}` under concurrent clients while fits
+    /// run, and job submissions per second, on an in-process server.
+    #[cfg(feature = "service")]
+    Serve(super::bench_serve::ServeBench),
 }
 
 #[derive(Debug, Args)]
@@ -57,6 +61,8 @@ pub fn run(command: BenchCommand) -> Result<()> {
     match command {
         BenchCommand::Prepare(args) => bench_prepare(&args),
         BenchCommand::Fit(args) => bench_fit(&args),
+        #[cfg(feature = "service")]
+        BenchCommand::Serve(args) => super::bench_serve::run(&args),
     }
 }
 

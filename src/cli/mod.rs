@@ -1,7 +1,11 @@
 //! `fauna` subcommands. Exit codes: 0 success, 1 failure, 2 usage error.
 
 mod bench;
+#[cfg(feature = "service")]
+mod bench_serve;
 mod fit;
+#[cfg(feature = "service")]
+mod serve;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -37,6 +41,9 @@ enum Command {
     /// Measure fauna's stages and print the figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// Serve the HTTP API and its fitting workers on a SQLite database.
+    #[cfg(feature = "service")]
+    Serve(serve::ServeArgs),
 }
 
 #[derive(Debug, Args)]
@@ -150,6 +157,8 @@ pub fn run() -> ExitCode {
         Command::Fit(args) => fit::run(&args).map(|_| ()),
         Command::Demo(args) => demo(&args),
         Command::Bench(command) => bench::run(command),
+        #[cfg(feature = "service")]
+        Command::Serve(args) => serve::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

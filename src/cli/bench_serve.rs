@@ -1,0 +1,206 @@
+//! `fauna bench serve`: an in-process server on a temporary database, the
+//! synthetic animal uploaded, `--fits` long fits running, then (1) the
+//! latency of `GET /v1/jobs/{id}` from `--concurrency` clients and (2) job
+//! submissions per second. Loopback only, bounded request counts.
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use fauna::mesh::io::obj_string;
+use fauna::service::client::Client;
+use fauna::service::{self, Config};
+use fauna::synth::{generate, SynthParams};
+use serde_json::json;
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Args)]
+pub struct ServeBench {
+    /// Fits kept running while measuring (the workers).
+    #[arg(long, default_value_t = 2)]
+    fits: usize,
+    /// Concurrent clients.
+    #[arg(long, default_value_t = 200)]
+    concurrency: usize,
+    /// GET requests per client.
+    #[arg(long, default_value_t = 50)]
+    requests: usize,
+    /// Job submissions in all (sent by the same clients).
+    #[arg(long, default_value_t = 2000)]
+    submissions: usize,
+    #[arg(long, default_value_t = 300)]
+    target_tets: usize,
+}
+
+fn check(reply: &fauna::service::client::Reply, status: u16, what: &str) -> Result<()> {
+    if reply.status != status {
+        bail!(
+            "{what}: status {} ({})",
+            reply.status,
+            String::from_utf8_lossy(&reply.body)
+        );
+    }
+    Ok(())
+}
+
+fn percentile(sorted: &[Duration], p: f64) -> Duration {
+    if sorted.is_empty() {
+        return Duration::ZERO;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+pub fn run(args: &ServeBench) -> Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(bench(args))
+}
+
+async fn bench(args: &ServeBench) -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let mut config = Config::new(
+        "127.0.0.1:0".parse()?,
+        dir.path().join("fauna.db"),
+        dir.path().join("data"),
+    );
+    config.workers = args.fits.max(1);
+    let server = service::start(config).await?;
+    let client = Client::new(&format!("http://{}", server.addr));
+    let data = generate(&SynthParams {
+        images: 4,
+        ..SynthParams::default()
+    })?;
+    let obj = obj_string(&data.template.mesh).into_bytes();
+    let started = Instant::now();
+    let t = client
+        .send(
+            axum::http::Method::POST,
+            &format!("/v1/templates?name=bench&target_tets={}", args.target_tets),
+            &[("content-type", "model/obj")],
+            obj,
+        )
+        .await
+        .map_err(anyhow::Error::msg)?;
+    check(&t, 201, "uploading the template")?;
+    println!(
+        "template prepared in {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    let template = t.json()["id"].as_i64().context("template id")?;
+    let a = client
+        .post_json(
+            &format!("/v1/templates/{template}/annotations"),
+            &serde_json::to_value(&data.annotations)?,
+        )
+        .await
+        .map_err(anyhow::Error::msg)?;
+    check(&a, 201, "posting the annotations")?;
+    let set = a.json()["id"].as_i64().context("annotation set id")?;
+    // Long unbounded fits: tolerance 0 runs every iteration until cancelled.
+    let long = json!({
+        "template_id": template, "annotation_set_id": set, "mode": "unbounded",
+        "params": { "max_iter": 100000, "tolerance": 0.0 }
+    });
+    let mut running = Vec::new();
+    for _ in 0..args.fits {
+        let r = client
+            .post_json("/v1/jobs", &long)
+            .await
+            .map_err(anyhow::Error::msg)?;
+        check(&r, 202, "submitting a fit")?;
+        running.push(r.json()["id"].as_i64().context("job id")?);
+    }
+    let deadline = Instant::now() + Duration::from_secs(120);
+    for &id in &running {
+        loop {
+            let r = client
+                .get(&format!("/v1/jobs/{id}"))
+                .await
+                .map_err(anyhow::Error::msg)?;
+            if r.json()["status"] == "running" {
+                break;
+            }
+            if Instant::now() > deadline {
+                bail!("job {id} did not start");
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+    println!("{} fits running", running.len());
+
+    let path = format!("/v1/jobs/{}", running[0]);
+    let started = Instant::now();
+    let tasks: Vec<_> = (0..args.concurrency)
+        .map(|_| {
+            let client = client.clone();
+            let path = path.clone();
+            let n = args.requests;
+            tokio::spawn(async move {
+                let mut times = Vec::with_capacity(n);
+                for _ in 0..n {
+                    let t = Instant::now();
+                    let r = client.get(&path).await;
+                    if !matches!(r, Ok(ref r) if r.status == 200) {
+                        return Err(format!("GET {path} failed"));
+                    }
+                    times.push(t.elapsed());
+                }
+                Ok(times)
+            })
+        })
+        .collect();
+    let mut times = Vec::new();
+    for t in tasks {
+        times.extend(t.await?.map_err(anyhow::Error::msg)?);
+    }
+    let wall = started.elapsed();
+    times.sort();
+    println!(
+        "GET /v1/jobs/{{id}}: {} requests from {} clients in {:.2} s ({:.0}/s) with {} fits running: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+        times.len(),
+        args.concurrency,
+        wall.as_secs_f64(),
+        times.len() as f64 / wall.as_secs_f64(),
+        running.len(),
+        percentile(&times, 0.5).as_secs_f64() * 1e3,
+        percentile(&times, 0.99).as_secs_f64() * 1e3,
+        times.last().copied().unwrap_or_default().as_secs_f64() * 1e3,
+    );
+
+    let quick = json!({ "template_id": template, "annotation_set_id": set, "mode": "unbounded" });
+    let per_client = args.submissions.div_ceil(args.concurrency.max(1));
+    let started = Instant::now();
+    let tasks: Vec<_> = (0..args.concurrency)
+        .map(|_| {
+            let client = client.clone();
+            let body = quick.clone();
+            tokio::spawn(async move {
+                let mut times = Vec::with_capacity(per_client);
+                for _ in 0..per_client {
+                    let t = Instant::now();
+                    match client.post_json("/v1/jobs", &body).await {
+                        Ok(r) if r.status == 202 => times.push(t.elapsed()),
+                        _ => return Err("POST /v1/jobs failed".to_string()),
+                    }
+                }
+                Ok(times)
+            })
+        })
+        .collect();
+    let mut times = Vec::new();
+    for t in tasks {
+        times.extend(t.await?.map_err(anyhow::Error::msg)?);
+    }
+    let wall = started.elapsed();
+    times.sort();
+    println!(
+        "POST /v1/jobs: {} submissions from {} clients in {:.2} s: {:.0} submissions/s, p50 {:.2} ms, p99 {:.2} ms",
+        times.len(),
+        args.concurrency,
+        wall.as_secs_f64(),
+        times.len() as f64 / wall.as_secs_f64(),
+        percentile(&times, 0.5).as_secs_f64() * 1e3,
+        percentile(&times, 0.99).as_secs_f64() * 1e3,
+    );
+    server.shutdown().await?;
+    Ok(())
+}

@@ -1,0 +1,94 @@
+//! Bearer tokens from `--token-file`: one `read TOKEN` or `write TOKEN` per
+//! line (`#` comments and blank lines ignored). A read token may GET; every
+//! other method needs a write token.
+
+use std::path::Path;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Access {
+    Read,
+    Write,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct Tokens {
+    tokens: Vec<(String, Access)>,
+}
+
+impl Tokens {
+    pub fn parse(text: &str) -> Result<Tokens, String> {
+        let mut tokens = Vec::new();
+        for (n, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let mut words = line.split_whitespace();
+            let (Some(kind), Some(token), None) = (words.next(), words.next(), words.next()) else {
+                return Err(format!(
+                    "line {}: expected `read TOKEN` or `write TOKEN`",
+                    n + 1
+                ));
+            };
+            let access = match kind {
+                "read" => Access::Read,
+                "write" => Access::Write,
+                other => {
+                    return Err(format!(
+                        "line {}: unknown access {other:?} (expected read or write)",
+                        n + 1
+                    ))
+                }
+            };
+            if token.len() < 16 {
+                return Err(format!(
+                    "line {}: a token needs at least 16 characters",
+                    n + 1
+                ));
+            }
+            tokens.push((token.to_string(), access));
+        }
+        if tokens.is_empty() {
+            return Err("no tokens".into());
+        }
+        Ok(Tokens { tokens })
+    }
+
+    pub fn load(path: &Path) -> Result<Tokens, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        Tokens::parse(&text).map_err(|e| format!("{}: {e}", path.display()))
+    }
+
+    /// The access a presented token grants, compared in constant time per token.
+    pub fn access(&self, presented: &str) -> Option<Access> {
+        let mut found = None;
+        for (token, access) in &self.tokens {
+            let same = token.len() == presented.len()
+                && token
+                    .bytes()
+                    .zip(presented.bytes())
+                    .fold(0u8, |acc, (a, b)| acc | (a ^ b))
+                    == 0;
+            if same {
+                found = found.max(Some(*access));
+            }
+        }
+        found
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_and_grants() {
+        let t = Tokens::parse("# lab\nread rrrrrrrrrrrrrrrr\nwrite wwwwwwwwwwwwwwww\n").unwrap();
+        assert_eq!(t.access("rrrrrrrrrrrrrrrr"), Some(Access::Read));
+        assert_eq!(t.access("wwwwwwwwwwwwwwww"), Some(Access::Write));
+        assert_eq!(t.access("nope"), None);
+        assert!(Tokens::parse("admin xxxxxxxxxxxxxxxx").is_err());
+        assert!(Tokens::parse("read short").is_err());
+        assert!(Tokens::parse("").is_err());
+    }
+}

@@ -1,0 +1,214 @@
+//! `fauna serve`: the HTTP fitting service (DESIGN.md §4), a thin shell over
+//! the library: the API ([`api`]) stores templates, annotation sets, jobs and
+//! priors in SQLite ([`db`]) and files ([`store`]); workers ([`worker`]) claim
+//! jobs and run [`crate::fit::fit`] on blocking threads, writing exactly what
+//! `fauna fit` writes ([`crate::fit::output::write_fit`]).
+//!
+//! Nothing outside this module depends on it.
+
+pub mod api;
+pub mod auth;
+pub mod client;
+pub mod db;
+pub mod error;
+pub mod metrics;
+pub mod store;
+pub mod worker;
+
+use crate::solve::SolverKind;
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio::sync::{broadcast, watch, Notify};
+
+/// The solver of bounded modes when a job does not name one.
+pub const DEFAULT_SOLVER: SolverKind = SolverKind::Sdp;
+
+/// How `fauna serve` runs.
+#[derive(Debug, Clone)]
+pub struct Config {
+    pub addr: SocketAddr,
+    pub db: PathBuf,
+    pub data_dir: PathBuf,
+    pub workers: usize,
+    pub tokens: Option<auth::Tokens>,
+    /// Allowed browser origins (`*` for any); none: no CORS headers.
+    pub cors_origins: Vec<String>,
+    pub max_upload_bytes: usize,
+    pub max_json_bytes: usize,
+    /// Non-streaming requests are answered within this (503 `timeout`).
+    pub request_timeout: Duration,
+    /// A worker's lease on its job; the heartbeat renews it every third.
+    pub lease: Duration,
+    /// How often the reaper looks for expired leases.
+    pub reap_interval: Duration,
+    pub max_attempts: i64,
+}
+
+impl Config {
+    pub fn new(addr: SocketAddr, db: PathBuf, data_dir: PathBuf) -> Config {
+        Config {
+            addr,
+            db,
+            data_dir,
+            workers: 1,
+            tokens: None,
+            cors_origins: Vec::new(),
+            max_upload_bytes: 64 << 20,
+            max_json_bytes: 8 << 20,
+            request_timeout: Duration::from_secs(300),
+            lease: Duration::from_secs(30),
+            reap_interval: Duration::from_secs(5),
+            max_attempts: 3,
+        }
+    }
+}
+
+/// A running fit that this process can stop.
+pub struct RunningFit {
+    pub attempt: i64,
+    pub cancel: Arc<AtomicBool>,
+}
+
+/// What the handlers and workers share.
+pub struct AppState {
+    pub config: Config,
+    pub db: db::Db,
+    pub store: store::Store,
+    pub metrics: metrics::Metrics,
+    /// Job ids whose event log grew (wakes the SSE streams).
+    pub events: broadcast::Sender<i64>,
+    /// Wakes idle workers when a job is queued.
+    pub queue: Notify,
+    pub running: Mutex<HashMap<i64, RunningFit>>,
+    /// Becomes true when the server shuts down.
+    pub shutdown: watch::Receiver<bool>,
+}
+
+impl AppState {
+    pub fn job_changed(&self, id: i64) {
+        let _ = self.events.send(id);
+    }
+}
+
+/// A server started by [`start`].
+pub struct Server {
+    pub addr: SocketAddr,
+    stop: watch::Sender<bool>,
+    task: tokio::task::JoinHandle<anyhow::Result<()>>,
+}
+
+impl Server {
+    /// Stops accepting, lets running fits reach a checkpoint and release their
+    /// leases, then returns.
+    pub async fn shutdown(self) -> anyhow::Result<()> {
+        let _ = self.stop.send(true);
+        self.task.await?
+    }
+
+    /// Waits for the server to end (after a signal, see [`shutdown_signal`]).
+    pub async fn wait(self) -> anyhow::Result<()> {
+        self.task.await?
+    }
+
+    /// A handle that stops the server when sent `true`.
+    pub fn stopper(&self) -> watch::Sender<bool> {
+        self.stop.clone()
+    }
+}
+
+/// Opens the database and data directory, recovers jobs left running by a
+/// dead process, binds, and serves with `config.workers` workers and the reaper.
+pub async fn start(config: Config) -> anyhow::Result<Server> {
+    use anyhow::Context;
+    if config.tokens.is_none() && !config.addr.ip().is_loopback() {
+        anyhow::bail!(
+            "refusing to serve {} without --token-file: without tokens fauna serves loopback addresses only",
+            config.addr
+        );
+    }
+    if let Some(dir) = config.db.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let db = db::Db::open(&config.db, 8)
+        .await
+        .with_context(|| format!("opening the database {}", config.db.display()))?;
+    let store = store::Store::open(&config.data_dir)
+        .with_context(|| format!("opening the data directory {}", config.data_dir.display()))?;
+    // One server owns its database: whatever was running belonged to a process that died.
+    for (id, status) in db::jobs::reap(&db, true).await? {
+        tracing::warn!(
+            job = id,
+            status,
+            "recovered a job left running by a dead process"
+        );
+    }
+    let listener = tokio::net::TcpListener::bind(config.addr)
+        .await
+        .with_context(|| format!("binding {}", config.addr))?;
+    let addr = listener.local_addr()?;
+    let (stop, shutdown) = watch::channel(false);
+    let state = Arc::new(AppState {
+        config,
+        db,
+        store,
+        metrics: metrics::Metrics::default(),
+        events: broadcast::channel(1024).0,
+        queue: Notify::new(),
+        running: Mutex::new(HashMap::new()),
+        shutdown,
+    });
+    if state.config.tokens.is_none() {
+        tracing::warn!("no --token-file: no authentication, serving on loopback only");
+    }
+    let task = tokio::spawn(serve(state, listener));
+    Ok(Server { addr, stop, task })
+}
+
+async fn serve(state: Arc<AppState>, listener: tokio::net::TcpListener) -> anyhow::Result<()> {
+    let workers: Vec<_> = (0..state.config.workers.max(1))
+        .map(|i| tokio::spawn(worker::run(state.clone(), i)))
+        .collect();
+    let reaper = tokio::spawn(worker::reaper(state.clone()));
+    let mut stop = state.shutdown.clone();
+    let app = api::router(state.clone());
+    axum::serve(listener, app)
+        .with_graceful_shutdown(async move {
+            let _ = stop.wait_for(|s| *s).await;
+        })
+        .await?;
+    for w in workers {
+        let _ = w.await;
+    }
+    reaper.abort();
+    state.db.close().await;
+    tracing::info!("stopped");
+    Ok(())
+}
+
+/// Resolves on SIGINT or SIGTERM.
+pub async fn shutdown_signal() {
+    let interrupt = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        let mut term =
+            tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
+        let terminate = async {
+            match term.as_mut() {
+                Some(t) => {
+                    t.recv().await;
+                }
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            _ = interrupt => {},
+            _ = terminate => {},
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = interrupt.await;
+}

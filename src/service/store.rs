@@ -1,0 +1,199 @@
+//! Files under the data directory: uploaded meshes and their prepared tet
+//! meshes (`templates/<id>/`), fit results (`jobs/<id>/attempt-<n>/`) and
+//! priors (`priors/<sha256>.json`). Every file is written atomically
+//! (temporary file, fsync, rename); SQLite keeps the paths and checksums.
+//!
+//! Prepared templates are cached in memory; after a restart they are
+//! prepared again from the stored mesh with the stored parameters, which
+//! gives the same bytes (preparation is deterministic), so a job's results
+//! are those `fauna fit --template <mesh> --target-tets N --seed S` writes.
+
+use super::db::rows::{ResultFile, TemplateRow};
+use crate::fsutil::write_atomic;
+use crate::mesh::io::{read_mesh_bytes, MeshFormat, ReadOptions};
+use crate::mesh::SurfaceMesh;
+use crate::prepare::{prepare, PrepareParams, PreparedTemplate};
+use sha2::{Digest, Sha256};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+pub struct Store {
+    root: PathBuf,
+    prepared: Mutex<HashMap<i64, Arc<PreparedTemplate>>>,
+}
+
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+impl Store {
+    pub fn open(root: &Path) -> std::io::Result<Store> {
+        for dir in ["templates", "jobs", "priors", "tmp"] {
+            std::fs::create_dir_all(root.join(dir))?;
+        }
+        Ok(Store {
+            root: root.to_owned(),
+            prepared: Mutex::new(HashMap::new()),
+        })
+    }
+
+    /// An absolute path of a path relative to the data directory.
+    pub fn path(&self, relative: &str) -> PathBuf {
+        self.root.join(relative)
+    }
+
+    /// A fresh private directory for staging a template before its id is known.
+    pub fn staging_dir(&self) -> std::io::Result<PathBuf> {
+        Ok(tempfile::Builder::new()
+            .prefix("template-")
+            .tempdir_in(self.root.join("tmp"))?
+            .keep())
+    }
+
+    /// Moves a staged template directory to `templates/<id>`; returns its relative path.
+    pub fn commit_template(&self, staged: &Path, id: i64) -> std::io::Result<String> {
+        let relative = format!("templates/{id}");
+        let target = self.root.join(&relative);
+        if target.exists() {
+            // A leftover of a crash between the rename and the commit.
+            std::fs::remove_dir_all(&target)?;
+        }
+        std::fs::rename(staged, &target)?;
+        sync_dir(&self.root.join("templates"));
+        Ok(relative)
+    }
+
+    pub fn remove(&self, relative: &str) {
+        let path = self.root.join(relative);
+        if path.starts_with(&self.root) && path != self.root {
+            let _ = std::fs::remove_dir_all(path);
+        }
+    }
+
+    /// Reads the stored mesh of a template, checking its checksum.
+    pub fn mesh_bytes(&self, t: &TemplateRow) -> std::io::Result<Vec<u8>> {
+        let bytes = std::fs::read(self.root.join(&t.dir).join(&t.mesh_file))?;
+        if sha256_hex(&bytes) != t.mesh_sha256 {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!(
+                    "template {}: the stored mesh does not match its checksum",
+                    t.id
+                ),
+            ));
+        }
+        Ok(bytes)
+    }
+
+    /// The template's surface as uploaded.
+    pub fn surface(&self, t: &TemplateRow) -> Result<SurfaceMesh, String> {
+        if let Some(p) = self.cached(t.id) {
+            return Ok(p.surface.clone());
+        }
+        let bytes = self.mesh_bytes(t).map_err(|e| e.to_string())?;
+        let format: MeshFormat = t.format.parse().map_err(|e| format!("{e}"))?;
+        read_mesh_bytes(&bytes, format, &ReadOptions::default())
+            .map(|l| l.mesh)
+            .map_err(|e| e.to_string())
+    }
+
+    fn cached(&self, id: i64) -> Option<Arc<PreparedTemplate>> {
+        self.prepared.lock().ok()?.get(&id).cloned()
+    }
+
+    pub fn cache(&self, id: i64, prepared: Arc<PreparedTemplate>) {
+        if let Ok(mut map) = self.prepared.lock() {
+            map.insert(id, prepared);
+        }
+    }
+
+    pub fn forget(&self, id: i64) {
+        if let Ok(mut map) = self.prepared.lock() {
+            map.remove(&id);
+        }
+    }
+
+    /// The prepared template (blocking: may prepare it again after a restart).
+    pub fn prepared(&self, t: &TemplateRow) -> Result<Arc<PreparedTemplate>, String> {
+        if let Some(p) = self.cached(t.id) {
+            return Ok(p);
+        }
+        let bytes = self.mesh_bytes(t).map_err(|e| e.to_string())?;
+        let format: MeshFormat = t.format.parse().map_err(|e| format!("{e}"))?;
+        let loaded =
+            read_mesh_bytes(&bytes, format, &ReadOptions::default()).map_err(|e| e.to_string())?;
+        let params = PrepareParams {
+            target_tets: t.target_tets as usize,
+            seed: t.seed as u64,
+        };
+        let prepared =
+            Arc::new(prepare(&loaded.mesh, None, &params, Vec::new()).map_err(|e| e.to_string())?);
+        self.cache(t.id, prepared.clone());
+        Ok(prepared)
+    }
+
+    /// The directory of one attempt of a job (created), relative and absolute.
+    pub fn attempt_dir(&self, job: i64, attempt: i64) -> std::io::Result<(String, PathBuf)> {
+        let relative = format!("jobs/{job}/attempt-{attempt}");
+        let path = self.root.join(&relative);
+        if path.exists() {
+            std::fs::remove_dir_all(&path)?;
+        }
+        std::fs::create_dir_all(&path)?;
+        Ok((relative, path))
+    }
+
+    /// Name, size and checksum of every file of a result directory.
+    pub fn result_files(&self, dir: &Path) -> std::io::Result<Vec<ResultFile>> {
+        let mut files = Vec::new();
+        for entry in std::fs::read_dir(dir)? {
+            let entry = entry?;
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if name.starts_with('.') || !entry.file_type()?.is_file() {
+                continue;
+            }
+            let bytes = std::fs::read(entry.path())?;
+            files.push(ResultFile {
+                name,
+                bytes: bytes.len() as i64,
+                sha256: sha256_hex(&bytes),
+            });
+        }
+        files.sort_by(|a, b| a.name.cmp(&b.name));
+        Ok(files)
+    }
+
+    /// Stores a prior's `stiffness.json` by content; returns (relative path, sha256).
+    pub fn put_prior(&self, bytes: &[u8]) -> std::io::Result<(String, String)> {
+        let sha = sha256_hex(bytes);
+        let relative = format!("priors/{sha}.json");
+        let path = self.root.join(&relative);
+        if !path.exists() {
+            write_atomic(&path, bytes)?;
+        }
+        Ok((relative, sha))
+    }
+
+    /// Reads a stored file, checking its checksum.
+    pub fn read_checked(&self, relative: &str, sha256: &str) -> std::io::Result<Vec<u8>> {
+        let bytes = std::fs::read(self.root.join(relative))?;
+        if sha256_hex(&bytes) != sha256 {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("{relative} does not match its checksum"),
+            ));
+        }
+        Ok(bytes)
+    }
+}
+
+/// Makes a rename durable (best effort).
+fn sync_dir(dir: &Path) {
+    if let Ok(d) = std::fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+}

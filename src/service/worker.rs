@@ -1,0 +1,340 @@
+//! Workers: claim a job, run the fit on a blocking thread with a heartbeat
+//! extending the lease, store each progress record under the attempt
+//! number, and end the attempt; and the reaper that requeues jobs whose
+//! worker died.
+
+use super::db::jobs::{self, Beat, Claim, JobRow, Outcome};
+use super::db::rows;
+use super::{AppState, RunningFit};
+use crate::annotations::Annotations;
+use crate::fit::output::{write_fit, StiffnessFile};
+use crate::fit::{fit, solver_for, FitError, FitJob, FitParams, Mode, ProgressRecord};
+use crate::solve::SolverKind;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::sync::mpsc;
+
+/// Claims and runs jobs until the server shuts down.
+pub async fn run(state: Arc<AppState>, index: usize) {
+    let owner = format!("pid-{}-worker-{index}", std::process::id());
+    let lease_ms = state.config.lease.as_millis() as i64;
+    let mut shutdown = state.shutdown.clone();
+    loop {
+        if *shutdown.borrow() {
+            return;
+        }
+        let notified = state.queue.notified();
+        match jobs::claim(&state.db, &owner, lease_ms).await {
+            Ok(Some(claim)) => {
+                state.job_changed(claim.job_id);
+                run_job(&state, claim).await;
+                continue;
+            }
+            Ok(None) => {}
+            Err(e) => tracing::error!("claiming a job: {e}"),
+        }
+        tokio::select! {
+            _ = notified => {}
+            _ = tokio::time::sleep(Duration::from_secs(1)) => {}
+            _ = shutdown.changed() => {}
+        }
+    }
+}
+
+/// Requeues (or fails) jobs whose lease expired, every `reap_interval`.
+pub async fn reaper(state: Arc<AppState>) {
+    loop {
+        tokio::time::sleep(state.config.reap_interval).await;
+        match jobs::reap(&state.db, false).await {
+            Ok(touched) => {
+                for (id, status) in touched {
+                    tracing::warn!(job = id, status, "lease expired");
+                    state.job_changed(id);
+                    if status == "queued" {
+                        state.queue.notify_one();
+                    }
+                }
+            }
+            Err(e) => tracing::error!("reaping: {e}"),
+        }
+    }
+}
+
+/// Everything a fit needs, loaded from the database and the store.
+struct Inputs {
+    template: Arc<crate::prepare::PreparedTemplate>,
+    annotations: Annotations,
+    mode: Mode,
+    solver: SolverKind,
+    params: FitParams,
+    prior: Option<Vec<f64>>,
+}
+
+async fn inputs(state: &Arc<AppState>, job: &JobRow) -> Result<Inputs, String> {
+    let db_error = |e: sqlx::Error| format!("database: {e}");
+    let template = rows::template(&state.db, job.template_id)
+        .await
+        .map_err(db_error)?
+        .ok_or("the template was deleted")?;
+    let set = rows::annotation_set(&state.db, job.annotation_set_id)
+        .await
+        .map_err(db_error)?
+        .ok_or("the annotation set was deleted")?;
+    let mut annotations = Annotations::from_json(&set.annotations).map_err(|e| e.to_string())?;
+    if let Some(ids) = &job.image_ids {
+        let ids: Vec<String> = serde_json::from_str(ids).map_err(|e| e.to_string())?;
+        annotations.images.retain(|i| ids.contains(&i.id));
+    }
+    let mode: Mode = job.mode.parse()?;
+    let solver: SolverKind = job.solver.parse()?;
+    let params: FitParams = serde_json::from_str(&job.params).map_err(|e| e.to_string())?;
+    let prior_row = match job.prior_id {
+        Some(id) => Some(
+            rows::prior(&state.db, id)
+                .await
+                .map_err(db_error)?
+                .ok_or("the prior was deleted")?,
+        ),
+        None => None,
+    };
+    let st = state.clone();
+    tokio::task::spawn_blocking(move || {
+        let template = st.store.prepared(&template)?;
+        let prior = match prior_row {
+            Some(p) => {
+                let bytes = st
+                    .store
+                    .read_checked(&p.file, &p.sha256)
+                    .map_err(|e| e.to_string())?;
+                let file: StiffnessFile = serde_json::from_slice(&bytes)
+                    .map_err(|e| format!("the prior's stiffness.json: {e}"))?;
+                Some(file.prior_for(&template)?)
+            }
+            None => None,
+        };
+        Ok(Inputs {
+            template,
+            annotations,
+            mode,
+            solver,
+            params,
+            prior,
+        })
+    })
+    .await
+    .map_err(|e| format!("loading the job's inputs: {e}"))?
+}
+
+/// What the blocking fit sends back.
+enum FitEnd {
+    Done { files: Vec<rows::ResultFile> },
+    Failed(String),
+    Cancelled,
+}
+
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown panic".into())
+}
+
+/// Runs one claimed attempt to its end.
+async fn run_job(state: &Arc<AppState>, claim: Claim) {
+    let started = Instant::now();
+    let job = match jobs::get(&state.db, claim.job_id).await {
+        Ok(Some(job)) => job,
+        Ok(None) => return,
+        Err(e) => {
+            tracing::error!(job = claim.job_id, "reading the job: {e}");
+            return;
+        }
+    };
+    tracing::info!(
+        job = job.id,
+        attempt = claim.attempt,
+        mode = job.mode,
+        "fit started"
+    );
+    let cancel = Arc::new(AtomicBool::new(job.cancel_requested));
+    if let Ok(mut running) = state.running.lock() {
+        running.insert(
+            job.id,
+            RunningFit {
+                attempt: claim.attempt,
+                cancel: cancel.clone(),
+            },
+        );
+    }
+    let outcome = attempt(state, claim, &job, cancel).await;
+    if let Ok(mut running) = state.running.lock() {
+        running.remove(&job.id);
+    }
+    if let Some(outcome) = outcome {
+        match jobs::finish(&state.db, claim, &outcome).await {
+            Ok(true) => {
+                if !matches!(outcome, Outcome::Released) {
+                    state.metrics.fit_seconds(started.elapsed().as_secs_f64());
+                } else {
+                    state.queue.notify_one();
+                }
+                tracing::info!(job = job.id, attempt = claim.attempt, outcome = ?outcome_name(&outcome), "fit ended");
+            }
+            Ok(false) => {
+                tracing::warn!(
+                    job = job.id,
+                    attempt = claim.attempt,
+                    "stale attempt: its result was refused"
+                )
+            }
+            Err(e) => tracing::error!(job = job.id, "storing the outcome: {e}"),
+        }
+    }
+    state.job_changed(job.id);
+}
+
+fn outcome_name(o: &Outcome) -> &'static str {
+    match o {
+        Outcome::Succeeded { .. } => "succeeded",
+        Outcome::Failed(_) => "failed",
+        Outcome::Cancelled => "cancelled",
+        Outcome::Released => "released",
+    }
+}
+
+/// The attempt's outcome, or `None` when it lost its lease (nothing to write).
+async fn attempt(
+    state: &Arc<AppState>,
+    claim: Claim,
+    job: &JobRow,
+    cancel: Arc<AtomicBool>,
+) -> Option<Outcome> {
+    let inputs = match inputs(state, job).await {
+        Ok(inputs) => inputs,
+        Err(e) => return Some(Outcome::Failed(e)),
+    };
+    let (relative, dir) = match state.store.attempt_dir(job.id, claim.attempt) {
+        Ok(d) => d,
+        Err(e) => return Some(Outcome::Failed(format!("storage: {e}"))),
+    };
+    let (tx, mut rx) = mpsc::unbounded_channel::<ProgressRecord>();
+    let fit_cancel = cancel.clone();
+    let st = state.clone();
+    let mut fit_task = tokio::task::spawn_blocking(move || {
+        let run = || -> FitEnd {
+            let (mut solver, solver_name) = match solver_for(inputs.mode, inputs.solver) {
+                Ok(s) => s,
+                Err(e) => return FitEnd::Failed(e.to_string()),
+            };
+            let fit_job = FitJob {
+                template: &inputs.template,
+                annotations: &inputs.annotations,
+                mode: inputs.mode,
+                prior: inputs.prior.as_deref(),
+                params: &inputs.params,
+            };
+            let mut progress = |r: &ProgressRecord| {
+                let _ = tx.send(r.clone());
+            };
+            match fit(&fit_job, solver.as_mut(), &mut progress, &fit_cancel) {
+                Ok(result) => match write_fit(&dir, &inputs.template, &result, solver_name)
+                    .and_then(|_| st.store.result_files(&dir))
+                {
+                    Ok(files) => FitEnd::Done { files },
+                    Err(e) => FitEnd::Failed(format!("writing the results: {e}")),
+                },
+                Err(FitError::Cancelled) => FitEnd::Cancelled,
+                Err(e) => FitEnd::Failed(e.to_string()),
+            }
+        };
+        catch_unwind(AssertUnwindSafe(run))
+            .unwrap_or_else(|p| FitEnd::Failed(format!("the fit panicked: {}", panic_message(&*p))))
+    });
+
+    let lease_ms = state.config.lease.as_millis() as i64;
+    let mut beat = tokio::time::interval(state.config.lease / 3);
+    beat.tick().await;
+    let mut shutdown = state.shutdown.clone();
+    let mut shutting_down = *shutdown.borrow();
+    let mut lost = false;
+    if shutting_down {
+        cancel.store(true, Ordering::Relaxed);
+    }
+    let end = loop {
+        tokio::select! {
+            end = &mut fit_task => break end,
+            Some(record) = rx.recv() => {
+                if !lost && !store_record(state, claim, &record).await {
+                    lost = true;
+                    cancel.store(true, Ordering::Relaxed);
+                }
+            }
+            _ = beat.tick() => {
+                match jobs::heartbeat(&state.db, claim, lease_ms).await {
+                    Ok(Beat::Held { cancel: true }) => cancel.store(true, Ordering::Relaxed),
+                    Ok(Beat::Held { cancel: false }) => {}
+                    Ok(Beat::Lost) => {
+                        lost = true;
+                        cancel.store(true, Ordering::Relaxed);
+                    }
+                    Err(e) => tracing::error!(job = job.id, "heartbeat: {e}"),
+                }
+            }
+            _ = shutdown.changed(), if !shutting_down => {
+                shutting_down = true;
+                cancel.store(true, Ordering::Relaxed);
+            }
+        }
+    };
+    // The records sent before the fit returned.
+    while let Ok(record) = rx.try_recv() {
+        if !lost && !store_record(state, claim, &record).await {
+            lost = true;
+        }
+    }
+    if lost {
+        return None;
+    }
+    let end = end.unwrap_or_else(|e| FitEnd::Failed(format!("the fit's thread failed: {e}")));
+    Some(match end {
+        FitEnd::Done { files } => Outcome::Succeeded {
+            dir: relative,
+            files,
+        },
+        FitEnd::Failed(e) => Outcome::Failed(e),
+        FitEnd::Cancelled => {
+            let requested = matches!(
+                jobs::get(&state.db, job.id).await,
+                Ok(Some(JobRow {
+                    cancel_requested: true,
+                    ..
+                }))
+            );
+            if shutting_down && !requested {
+                Outcome::Released
+            } else {
+                Outcome::Cancelled
+            }
+        }
+    })
+}
+
+async fn store_record(state: &Arc<AppState>, claim: Claim, record: &ProgressRecord) -> bool {
+    let value = match serde_json::to_value(record) {
+        Ok(v) => v,
+        Err(_) => return true,
+    };
+    match jobs::record_progress(&state.db, claim, record.step as i64, &value).await {
+        Ok(held) => {
+            state.job_changed(claim.job_id);
+            held
+        }
+        Err(e) => {
+            tracing::error!(job = claim.job_id, "storing progress: {e}");
+            true
+        }
+    }
+}
