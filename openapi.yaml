@@ -140,6 +140,7 @@ paths:
       tags: [templates]
       summary: One template.
       responses:
+        "400": { $ref: "#/components/responses/Error" }
         "200":
           description: The template.
           content:
@@ -152,6 +153,7 @@ paths:
       summary: Delete a template with its annotation sets and finished jobs.
       description: Refused (409) while queued or running jobs use it or priors were learned on it.
       responses:
+        "400": { $ref: "#/components/responses/Error" }
         "204": { description: Deleted. }
         "401": { $ref: "#/components/responses/Error" }
         "403": { $ref: "#/components/responses/Error" }
@@ -164,6 +166,7 @@ paths:
       tags: [templates]
       summary: The template surface as GLB.
       responses:
+        "400": { $ref: "#/components/responses/Error" }
         "200":
           description: GLB.
           content:
@@ -177,6 +180,7 @@ paths:
       tags: [templates]
       summary: The template's tet mesh (tetmesh.json, template units).
       responses:
+        "400": { $ref: "#/components/responses/Error" }
         "200":
           description: "{vertices, tets}"
           content:
@@ -242,6 +246,7 @@ paths:
       tags: [annotations]
       summary: One annotation set with its annotations.
       responses:
+        "400": { $ref: "#/components/responses/Error" }
         "200":
           description: The set.
           content:
@@ -297,6 +302,7 @@ paths:
       tags: [jobs]
       summary: A job's state, attempt, progress summary, timings and error.
       responses:
+        "400": { $ref: "#/components/responses/Error" }
         "200":
           description: The job.
           content:
@@ -312,6 +318,7 @@ paths:
       summary: Cancel a job.
       description: A queued job is cancelled at once (200); a running one stops at its next iteration (202).
       responses:
+        "400": { $ref: "#/components/responses/Error" }
         "200":
           description: Cancelled.
           content:
@@ -333,6 +340,7 @@ paths:
       tags: [jobs]
       summary: Every progress record (one per schedule step) of the job's current attempt.
       responses:
+        "400": { $ref: "#/components/responses/Error" }
         "200":
           description: The records.
           content:
@@ -377,6 +385,7 @@ paths:
       tags: [jobs]
       summary: The result files of a succeeded job.
       responses:
+        "400": { $ref: "#/components/responses/Error" }
         "200":
           description: Index of files.
           content:
@@ -400,6 +409,7 @@ paths:
       tags: [jobs]
       summary: One result file.
       responses:
+        "400": { $ref: "#/components/responses/Error" }
         "200":
           description: The file.
           content:
@@ -457,6 +467,7 @@ paths:
       tags: [priors]
       summary: One prior.
       responses:
+        "400": { $ref: "#/components/responses/Error" }
         "200":
           description: The prior.
           content:
@@ -468,6 +479,7 @@ paths:
       tags: [priors]
       summary: Delete a prior (409 while queued or running jobs use it).
       responses:
+        "400": { $ref: "#/components/responses/Error" }
         "204": { description: Deleted. }
         "401": { $ref: "#/components/responses/Error" }
         "403": { $ref: "#/components/responses/Error" }
@@ -480,6 +492,7 @@ paths:
       tags: [priors]
       summary: The prior's stiffness.json.
       responses:
+        "400": { $ref: "#/components/responses/Error" }
         "200":
           description: stiffness.json (DESIGN.md §2).
           content:

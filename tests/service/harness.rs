@@ -1,0 +1,408 @@
+//! A real server on an ephemeral loopback port with a real SQLite file in a
+//! temporary directory, and a client whose every JSON answer is checked
+//! against `openapi.yaml` (the route, the status and the body's schema).
+
+use fauna::mesh::io::obj_string;
+use fauna::service::client::{Client, Reply};
+use fauna::service::{self, Config, Server};
+use fauna::synth::{generate, SynthDataset, SynthParams};
+use serde_json::{json, Value};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+pub use axum::http::Method;
+
+/// Tets of the test templates: small, so every fit takes well under a second.
+pub const TARGET_TETS: u32 = 300;
+
+/// The synthetic animal with 5 annotated views, generated once per test binary.
+pub fn synth() -> &'static (SynthDataset, Vec<u8>) {
+    static DATA: OnceLock<(SynthDataset, Vec<u8>)> = OnceLock::new();
+    DATA.get_or_init(|| {
+        let data = generate(&SynthParams {
+            images: 5,
+            clicks: 30,
+            ..SynthParams::default()
+        })
+        .unwrap();
+        let obj = obj_string(&data.template.mesh).into_bytes();
+        (data, obj)
+    })
+}
+
+/// annotations.json of the synthetic views `images` (indices).
+pub fn annotations(images: &[usize]) -> Value {
+    let mut a = synth().0.annotations.clone();
+    a.images = images.iter().map(|&i| a.images[i].clone()).collect();
+    serde_json::to_value(&a).unwrap()
+}
+
+/// Whether this build can run the bounded modes (`proposed`, `prior`).
+pub fn bounded_solver_built() -> bool {
+    service::DEFAULT_SOLVER.bounded_solver().is_ok()
+}
+
+pub struct TestServer {
+    pub dir: tempfile::TempDir,
+    pub server: Option<Server>,
+    pub api: Api,
+}
+
+impl TestServer {
+    pub async fn start(edit: impl FnOnce(&mut Config)) -> TestServer {
+        let dir = tempfile::tempdir().unwrap();
+        let mut config = Config::new(
+            "127.0.0.1:0".parse().unwrap(),
+            dir.path().join("fauna.db"),
+            dir.path().join("data"),
+        );
+        config.lease = Duration::from_secs(3);
+        config.reap_interval = Duration::from_millis(500);
+        edit(&mut config);
+        let server = service::start(config).await.unwrap();
+        let api = Api::new(&format!("http://{}", server.addr));
+        TestServer {
+            dir,
+            server: Some(server),
+            api,
+        }
+    }
+
+    pub fn db_path(&self) -> PathBuf {
+        self.dir.path().join("fauna.db")
+    }
+
+    pub async fn stop(&mut self) {
+        if let Some(s) = self.server.take() {
+            s.shutdown().await.unwrap();
+        }
+    }
+}
+
+/// The spec, and the response schemas compiled on first use.
+struct Spec {
+    doc: Value,
+    validators: Mutex<HashMap<String, std::sync::Arc<jsonschema::Validator>>>,
+}
+
+fn spec() -> &'static Spec {
+    static SPEC: OnceLock<Spec> = OnceLock::new();
+    SPEC.get_or_init(|| {
+        let text =
+            std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("openapi.yaml"))
+                .unwrap();
+        let doc: Value = serde_yaml_ng::from_str(&text).unwrap();
+        Spec {
+            doc,
+            validators: Mutex::new(HashMap::new()),
+        }
+    })
+}
+
+pub fn spec_doc() -> &'static Value {
+    &spec().doc
+}
+
+/// The spec's path template matching a concrete path.
+pub fn spec_path(path: &str) -> Option<String> {
+    let path = path.split('?').next().unwrap();
+    let segments: Vec<&str> = path.split('/').collect();
+    let paths = spec_doc()["paths"].as_object().unwrap();
+    paths
+        .keys()
+        .filter(|template| {
+            let t: Vec<&str> = template.split('/').collect();
+            t.len() == segments.len()
+                && t.iter().zip(&segments).all(|(t, s)| {
+                    (t.starts_with('{') && t.ends_with('}') && !s.is_empty()) || t == s
+                })
+        })
+        // A literal segment beats a parameter.
+        .min_by_key(|t| t.matches('{').count())
+        .cloned()
+}
+
+fn resolve<'a>(doc: &'a Value, v: &'a Value) -> &'a Value {
+    match v.get("$ref").and_then(Value::as_str) {
+        Some(r) => doc
+            .pointer(r.trim_start_matches('#'))
+            .unwrap_or_else(|| panic!("dangling $ref {r}")),
+        None => v,
+    }
+}
+
+/// Checks that `status` is documented for the route and that a JSON body
+/// validates against the documented schema.
+pub fn check_against_spec(method: &Method, path: &str, reply: &Reply) {
+    let doc = spec_doc();
+    let Some(template) = spec_path(path) else {
+        // Unknown routes answer the JSON 404 of the fallback.
+        assert_eq!(reply.status, 404, "{method} {path} is not in openapi.yaml");
+        check_schema("#/components/schemas/Error", &reply.json(), method, path);
+        return;
+    };
+    let operation = &doc["paths"][&template][method.as_str().to_ascii_lowercase()];
+    if operation.is_null() {
+        assert_eq!(
+            reply.status, 405,
+            "{method} {template} is not in openapi.yaml"
+        );
+        return;
+    }
+    let status = reply.status.to_string();
+    let response = &operation["responses"][&status];
+    assert!(
+        !response.is_null(),
+        "{method} {template} answered {status}, which openapi.yaml does not document: {}",
+        String::from_utf8_lossy(&reply.body)
+    );
+    let response = resolve(doc, response);
+    let json_body = reply
+        .header("content-type")
+        .is_some_and(|t| t.starts_with("application/json"));
+    if let Some(schema) = response["content"]["application/json"]["schema"].as_object() {
+        if json_body {
+            let pointer = schema
+                .get("$ref")
+                .and_then(Value::as_str)
+                .map(str::to_string);
+            if let Some(p) = pointer {
+                check_schema(&p, &reply.json(), method, path);
+            }
+        }
+    }
+}
+
+fn check_schema(pointer: &str, instance: &Value, method: &Method, path: &str) {
+    let spec = spec();
+    let validator = {
+        let mut cache = spec.validators.lock().unwrap();
+        cache
+            .entry(pointer.to_string())
+            .or_insert_with(|| {
+                // The schema refers into the whole document.
+                let mut root = json!({ "$ref": pointer });
+                root["components"] = spec.doc["components"].clone();
+                std::sync::Arc::new(jsonschema::validator_for(&root).unwrap())
+            })
+            .clone()
+    };
+    let errors: Vec<String> = validator
+        .iter_errors(instance)
+        .map(|e| format!("{} at {}", e, e.instance_path()))
+        .collect();
+    assert!(
+        errors.is_empty(),
+        "{method} {path}: the answer does not match {pointer}: {errors:?}\n{instance}"
+    );
+}
+
+/// The client of the tests: every answer is checked against the spec.
+#[derive(Clone)]
+pub struct Api {
+    pub client: Client,
+}
+
+impl Api {
+    pub fn new(base: &str) -> Api {
+        Api {
+            client: Client::new(base),
+        }
+    }
+
+    pub fn with_token(&self, token: &str) -> Api {
+        Api {
+            client: self.client.with_token(Some(token)),
+        }
+    }
+
+    pub async fn send(
+        &self,
+        method: Method,
+        path: &str,
+        headers: &[(&str, &str)],
+        body: Vec<u8>,
+    ) -> Reply {
+        let reply = self
+            .client
+            .send(method.clone(), path, headers, body)
+            .await
+            .unwrap();
+        check_against_spec(&method, path, &reply);
+        reply
+    }
+
+    pub async fn get(&self, path: &str) -> Reply {
+        self.send(Method::GET, path, &[], Vec::new()).await
+    }
+
+    pub async fn post(&self, path: &str, body: &Value) -> Reply {
+        self.send(
+            Method::POST,
+            path,
+            &[("content-type", "application/json")],
+            body.to_string().into_bytes(),
+        )
+        .await
+    }
+
+    pub async fn delete(&self, path: &str) -> Reply {
+        self.send(Method::DELETE, path, &[], Vec::new()).await
+    }
+
+    /// Uploads the synthetic template as a raw OBJ body; returns its JSON.
+    pub async fn upload_template(&self, name: &str, target_tets: u32) -> Value {
+        let r = self
+            .send(
+                Method::POST,
+                &format!("/v1/templates?name={name}&species=quadruped&target_tets={target_tets}"),
+                &[("content-type", "model/obj")],
+                synth().1.clone(),
+            )
+            .await;
+        assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
+        r.json()
+    }
+
+    /// Posts synthetic views `images` on `template`; returns the set's id.
+    pub async fn annotate(&self, template: i64, images: &[usize]) -> i64 {
+        let r = self
+            .post(
+                &format!("/v1/templates/{template}/annotations"),
+                &annotations(images),
+            )
+            .await;
+        assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
+        r.json()["id"].as_i64().unwrap()
+    }
+
+    pub async fn submit(&self, body: &Value) -> Value {
+        let r = self.post("/v1/jobs", body).await;
+        assert_eq!(r.status, 202, "{}", String::from_utf8_lossy(&r.body));
+        assert_eq!(
+            r.header("location").unwrap(),
+            format!("/v1/jobs/{}", r.json()["id"])
+        );
+        r.json()
+    }
+
+    pub async fn job(&self, id: i64) -> Value {
+        let r = self.get(&format!("/v1/jobs/{id}")).await;
+        assert_eq!(r.status, 200);
+        r.json()
+    }
+
+    /// Polls until the job's status is one of `states` (a generous bound
+    /// against a hung test, not a timing assertion).
+    pub async fn wait_for(&self, id: i64, states: &[&str]) -> Value {
+        let deadline = Instant::now() + Duration::from_secs(300);
+        loop {
+            let job = self.job(id).await;
+            if states.contains(&job["status"].as_str().unwrap()) {
+                return job;
+            }
+            assert!(Instant::now() < deadline, "job {id} stuck: {job}");
+            tokio::time::sleep(Duration::from_millis(25)).await;
+        }
+    }
+
+    /// Follows the job's event stream to its end; returns (id, event, data).
+    pub async fn follow(&self, id: i64, last_event_id: Option<i64>) -> Vec<(i64, String, Value)> {
+        let last = last_event_id.map(|l| l.to_string());
+        let mut headers = vec![("accept-encoding", "gzip")];
+        if let Some(l) = &last {
+            headers.push(("last-event-id", l.as_str()));
+        }
+        let (status, head, mut reader) = self
+            .client
+            .events(&format!("/v1/jobs/{id}/events"), &headers)
+            .await
+            .unwrap();
+        assert_eq!(status, 200);
+        assert!(head
+            .get("content-type")
+            .unwrap()
+            .to_str()
+            .unwrap()
+            .starts_with("text/event-stream"));
+        assert!(
+            head.get("content-encoding").is_none(),
+            "the event stream must not be compressed"
+        );
+        let mut events = Vec::new();
+        while let Some(e) = reader.next().await.unwrap() {
+            events.push((
+                e.id.unwrap().parse().unwrap(),
+                e.event.unwrap(),
+                serde_json::from_str(&e.data).unwrap(),
+            ));
+        }
+        events
+    }
+}
+
+/// A long unbounded fit: tolerance 0 runs `max_iter` iterations.
+pub fn long_job(template: i64, set: i64, max_iter: u64) -> Value {
+    json!({
+        "template_id": template, "annotation_set_id": set, "mode": "unbounded",
+        "params": { "max_iter": max_iter, "tolerance": 0.0 }
+    })
+}
+
+/// Row counts of every table and the jobs' states, read from the SQLite file.
+pub async fn db_snapshot(db: &Path) -> Vec<String> {
+    use sqlx::Row;
+    let pool = sqlx::sqlite::SqlitePoolOptions::new()
+        .max_connections(1)
+        .connect_with(
+            sqlx::sqlite::SqliteConnectOptions::new()
+                .filename(db)
+                .read_only(true),
+        )
+        .await
+        .unwrap();
+    let mut out = Vec::new();
+    for table in [
+        "templates",
+        "annotation_sets",
+        "jobs",
+        "progress",
+        "events",
+        "results",
+        "priors",
+    ] {
+        let n: i64 = sqlx::query_scalar(&format!("SELECT COUNT(*) FROM {table}"))
+            .fetch_one(&pool)
+            .await
+            .unwrap();
+        out.push(format!("{table}: {n}"));
+    }
+    for row in sqlx::query(
+        "SELECT id, status, attempt, updated_at, cancel_requested FROM jobs ORDER BY id",
+    )
+    .fetch_all(&pool)
+    .await
+    .unwrap()
+    {
+        out.push(format!(
+            "job {} {} {} {} {}",
+            row.get::<i64, _>(0),
+            row.get::<String, _>(1),
+            row.get::<i64, _>(2),
+            row.get::<i64, _>(3),
+            row.get::<i64, _>(4)
+        ));
+    }
+    pool.close().await;
+    out
+}
+
+/// The number of vertices of an OBJ text.
+pub fn obj_vertices(bytes: &[u8]) -> usize {
+    String::from_utf8_lossy(bytes)
+        .lines()
+        .filter(|l| l.starts_with("v "))
+        .count()
+}

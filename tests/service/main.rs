@@ -1,0 +1,1195 @@
+//! `fauna serve` end to end: real servers on ephemeral loopback ports, real
+//! SQLite files in temporary directories, small templates (300 tets) and
+//! `unbounded` fits wherever the bounded solver is not in the build.
+
+#![cfg(all(feature = "service", feature = "tetgen"))]
+
+mod harness;
+
+use fauna::mesh::io::{read_mesh_bytes, MeshFormat, ReadOptions};
+use fauna::service::db::{self, jobs};
+use fauna::service::store::sha256_hex;
+use harness::*;
+use serde_json::{json, Value};
+use std::collections::BTreeSet;
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+
+#[test]
+fn openapi_routes_are_the_routers_routes() {
+    let doc = spec_doc();
+    let mut spec = BTreeSet::new();
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        for method in ["get", "post", "put", "patch", "delete"] {
+            if item.get(method).is_some() {
+                spec.insert((method.to_string(), path.clone()));
+            }
+        }
+    }
+    let served: BTreeSet<(String, String)> = fauna::service::api::route_list()
+        .into_iter()
+        .map(|(m, p)| (m.to_string(), p.to_string()))
+        .collect();
+    let missing: Vec<_> = served.difference(&spec).collect();
+    let extra: Vec<_> = spec.difference(&served).collect();
+    assert!(
+        missing.is_empty(),
+        "served but not in openapi.yaml: {missing:?}"
+    );
+    assert!(
+        extra.is_empty(),
+        "in openapi.yaml but not served: {extra:?}"
+    );
+    // Every operation documents its answers, and every $ref resolves.
+    let text = doc.to_string();
+    for r in text.split("\"$ref\":\"").skip(1) {
+        let pointer = r.split('"').next().unwrap();
+        assert!(
+            doc.pointer(pointer.trim_start_matches('#')).is_some(),
+            "dangling {pointer}"
+        );
+    }
+}
+
+/// The whole flow: upload → annotate → fit → follow SSE → every result → prior → fit with it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn whole_flow_from_upload_to_a_fit_with_a_stored_prior() {
+    let mut server = TestServer::start(|_| {}).await;
+    let api = server.api.clone();
+    // Multipart upload.
+    let boundary = "fauna-test-boundary";
+    let mut body = format!(
+        "--{boundary}\r\nContent-Disposition: form-data; name=\"name\"\r\n\r\nquad\r\n\
+         --{boundary}\r\nContent-Disposition: form-data; name=\"species\"\r\n\r\nquadruped\r\n\
+         --{boundary}\r\nContent-Disposition: form-data; name=\"target_tets\"\r\n\r\n{TARGET_TETS}\r\n\
+         --{boundary}\r\nContent-Disposition: form-data; name=\"mesh\"; filename=\"template.obj\"\r\n\
+         Content-Type: application/octet-stream\r\n\r\n"
+    )
+    .into_bytes();
+    body.extend_from_slice(&synth().1);
+    body.extend_from_slice(format!("\r\n--{boundary}--\r\n").as_bytes());
+    let content_type = format!("multipart/form-data; boundary={boundary}");
+    let r = api
+        .send(
+            Method::POST,
+            "/v1/templates",
+            &[("content-type", &content_type)],
+            body,
+        )
+        .await;
+    assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
+    let template = r.json();
+    let tid = template["id"].as_i64().unwrap();
+    let vertices = synth().0.template.mesh.positions.len();
+    assert_eq!(template["surface_vertices"], vertices);
+    assert_eq!(template["format"], "obj");
+    let tets = template["tets"].as_u64().unwrap() as usize;
+    assert!(tets > 100, "{template}");
+    assert_eq!(
+        r.header("location").unwrap(),
+        format!("/v1/templates/{tid}")
+    );
+    assert_eq!(
+        api.get(&format!("/v1/templates/{tid}")).await.json(),
+        template
+    );
+    let listed = api.get("/v1/templates?species=quadruped").await.json();
+    assert_eq!(listed["items"][0]["id"], tid);
+    let glb = api.get(&format!("/v1/templates/{tid}/mesh.glb")).await;
+    let mesh = read_mesh_bytes(&glb.body, MeshFormat::Glb, &ReadOptions::default()).unwrap();
+    assert_eq!(mesh.mesh.positions.len(), vertices);
+    let tetmesh = api
+        .get(&format!("/v1/templates/{tid}/tetmesh"))
+        .await
+        .json();
+    assert_eq!(tetmesh["tets"].as_array().unwrap().len(), tets);
+
+    let set = api.annotate(tid, &[0, 1, 2]).await;
+    let sets = api
+        .get(&format!("/v1/templates/{tid}/annotations"))
+        .await
+        .json();
+    assert_eq!(sets["items"][0]["images"], 3);
+    let full = api
+        .get(&format!("/v1/templates/{tid}/annotations/{set}"))
+        .await
+        .json();
+    assert_eq!(full["annotations"], annotations(&[0, 1, 2]));
+
+    // `proposed` needs a bounded solver; without one the flow runs `unbounded`.
+    let bounded = bounded_solver_built();
+    let (mode, params) = if bounded {
+        ("proposed", json!({ "steps": 2, "max_iter": 2 }))
+    } else {
+        eprintln!(
+            "no bounded solver in this build: the flow fits `unbounded`, the prior part is skipped"
+        );
+        ("unbounded", json!({}))
+    };
+    let job = api
+        .submit(&json!({
+            "template_id": tid, "annotation_set_id": set, "mode": mode, "params": params
+        }))
+        .await;
+    let id = job["id"].as_i64().unwrap();
+    assert_eq!(job["status"], "queued");
+    let steps = job["progress"]["steps_total"].as_u64().unwrap() as usize;
+    assert_eq!(steps, if bounded { 2 } else { 1 });
+
+    let events = api.follow(id, None).await;
+    let ids: Vec<i64> = events.iter().map(|e| e.0).collect();
+    assert_eq!(ids, (1..=events.len() as i64).collect::<Vec<_>>());
+    let states: Vec<&str> = events
+        .iter()
+        .filter(|e| e.1 == "state")
+        .map(|e| e.2["status"].as_str().unwrap())
+        .collect();
+    assert_eq!(states, ["queued", "running", "succeeded"]);
+    let progress_events = events.iter().filter(|e| e.1 == "progress").count();
+    assert_eq!(progress_events, steps);
+    // Resuming after event 2 gives exactly the rest.
+    let resumed = api.follow(id, Some(2)).await;
+    assert_eq!(resumed, events[2..].to_vec());
+
+    let job = api.job(id).await;
+    assert_eq!(job["status"], "succeeded");
+    assert_eq!(job["attempt"], 1);
+    assert_eq!(job["progress"]["steps_done"], steps);
+    let progress = api.get(&format!("/v1/jobs/{id}/progress")).await.json();
+    assert_eq!(progress["records"].as_array().unwrap().len(), steps);
+
+    let index = api.get(&format!("/v1/jobs/{id}/results")).await.json();
+    let names: BTreeSet<String> = index["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["name"].as_str().unwrap().to_string())
+        .collect();
+    let mut expected: BTreeSet<String> = [
+        "stiffness.json",
+        "stiffness.glb",
+        "cameras.json",
+        "progress.jsonl",
+        "report.json",
+    ]
+    .map(String::from)
+    .into();
+    for image in ["img-000", "img-001", "img-002"] {
+        for ext in ["glb", "obj", "tets.json"] {
+            expected.insert(format!("{image}.{ext}"));
+        }
+    }
+    assert_eq!(names, expected);
+    for file in index["files"].as_array().unwrap() {
+        let r = api.get(file["url"].as_str().unwrap()).await;
+        assert_eq!(r.status, 200);
+        assert_eq!(sha256_hex(&r.body), file["sha256"].as_str().unwrap());
+        let name = file["name"].as_str().unwrap();
+        if name.ends_with(".obj") {
+            assert_eq!(obj_vertices(&r.body), vertices, "{name}");
+        } else if name.ends_with(".glb") {
+            let m = read_mesh_bytes(&r.body, MeshFormat::Glb, &ReadOptions::default()).unwrap();
+            assert_eq!(m.mesh.positions.len(), vertices, "{name}");
+        } else if name.ends_with(".tets.json") {
+            let v: Value = serde_json::from_slice(&r.body).unwrap();
+            assert_eq!(
+                v["vertices"].as_array().unwrap().len(),
+                tetmesh["vertices"].as_array().unwrap().len()
+            );
+        }
+    }
+    let stiffness: Value = serde_json::from_slice(
+        &api.get(&format!("/v1/jobs/{id}/results/stiffness.json"))
+            .await
+            .body,
+    )
+    .unwrap();
+    assert_eq!(stiffness["s"].as_array().unwrap().len(), tets);
+    assert_eq!(stiffness["bound"].as_array().unwrap().len(), tets);
+    let lines = api
+        .get(&format!("/v1/jobs/{id}/results/progress.jsonl"))
+        .await;
+    assert_eq!(String::from_utf8_lossy(&lines.body).lines().count(), steps);
+    let report: Value = serde_json::from_slice(
+        &api.get(&format!("/v1/jobs/{id}/results/report.json"))
+            .await
+            .body,
+    )
+    .unwrap();
+    assert_eq!(report["mode"], mode);
+    assert_eq!(report["tets"], tets);
+    let missing = api
+        .get(&format!("/v1/jobs/{id}/results/../../fauna.db"))
+        .await;
+    assert_eq!(missing.status, 404);
+
+    if !bounded {
+        // Without a bounded solver no job learns a stiffness: the prior
+        // routes refuse what they must, and a `prior` job cannot be queued.
+        let r = api
+            .post(
+                "/v1/priors",
+                &json!({ "job_id": id, "species": "quadruped", "name": "lab" }),
+            )
+            .await;
+        assert_eq!(
+            (r.status, r.json()["error"]["code"].clone()),
+            (422, json!("not_a_proposed_job"))
+        );
+        let r = api
+            .post(
+                "/v1/jobs",
+                &json!({ "template_id": tid, "annotation_set_id": set, "mode": "prior", "prior_id": 1 }),
+            )
+            .await;
+        assert_eq!(
+            (r.status, r.json()["error"]["code"].clone()),
+            (422, json!("solver_unavailable"))
+        );
+        server.stop().await;
+        return;
+    }
+    // ---- with a bounded solver: store the prior, fit a new image with it ----
+    let r = api
+        .post(
+            "/v1/priors",
+            &json!({ "job_id": id, "species": "quadruped", "name": "lab" }),
+        )
+        .await;
+    assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
+    let prior = r.json();
+    let pid = prior["id"].as_i64().unwrap();
+    assert_eq!(prior["tets"], tets);
+    assert_eq!(prior["template_id"], tid);
+    let again = api
+        .post(
+            "/v1/priors",
+            &json!({ "job_id": id, "species": "quadruped", "name": "lab" }),
+        )
+        .await;
+    assert_eq!(again.status, 409);
+    let priors = api.get("/v1/priors?species=quadruped").await.json();
+    assert_eq!(priors["items"].as_array().unwrap().len(), 1);
+    let file = api.get(&format!("/v1/priors/{pid}/stiffness.json")).await;
+    assert_eq!(
+        file.body,
+        api.get(&format!("/v1/jobs/{id}/results/stiffness.json"))
+            .await
+            .body
+    );
+
+    let new_image = api.annotate(tid, &[3]).await;
+    let fit = api
+        .submit(&json!({
+            "template_id": tid, "annotation_set_id": new_image, "mode": "prior",
+            "prior_id": pid, "params": { "steps": 2, "max_iter": 2 }
+        }))
+        .await;
+    let fid = fit["id"].as_i64().unwrap();
+    let done = api.wait_for(fid, &["succeeded", "failed"]).await;
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let index = api.get(&format!("/v1/jobs/{fid}/results")).await.json();
+    assert!(index["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|f| f["name"] == "img-003.glb"));
+    let stiffness: Value = serde_json::from_slice(
+        &api.get(&format!("/v1/jobs/{fid}/results/stiffness.json"))
+            .await
+            .body,
+    )
+    .unwrap();
+    assert_eq!(
+        stiffness["bound"],
+        serde_json::from_slice::<Value>(&file.body).unwrap()["bound"]
+    );
+    assert_eq!(api.delete(&format!("/v1/priors/{pid}")).await.status, 204);
+    server.stop().await;
+}
+
+/// The service's result files are the bytes `fauna fit` writes (the timings of
+/// progress.jsonl and report.json aside).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn results_are_byte_identical_to_fauna_fit() {
+    let mut server = TestServer::start(|_| {}).await;
+    let api = server.api.clone();
+    let tid = api.upload_template("quad", TARGET_TETS).await["id"]
+        .as_i64()
+        .unwrap();
+    let set = api.annotate(tid, &[0, 1]).await;
+    let id = api
+        .submit(&json!({ "template_id": tid, "annotation_set_id": set, "mode": "unbounded" }))
+        .await["id"]
+        .as_i64()
+        .unwrap();
+    assert_eq!(
+        api.wait_for(id, &["succeeded", "failed"]).await["status"],
+        "succeeded"
+    );
+
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("template.obj"), &synth().1).unwrap();
+    std::fs::write(
+        dir.path().join("annotations.json"),
+        annotations(&[0, 1]).to_string(),
+    )
+    .unwrap();
+    let out = dir.path().join("fit");
+    let status = Command::new(env!("CARGO_BIN_EXE_fauna"))
+        .args(["fit", "--mode", "unbounded", "--quiet", "--target-tets"])
+        .arg(TARGET_TETS.to_string())
+        .arg("--template")
+        .arg(dir.path().join("template.obj"))
+        .arg("--annotations")
+        .arg(dir.path().join("annotations.json"))
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let index = api.get(&format!("/v1/jobs/{id}/results")).await.json();
+    for file in index["files"].as_array().unwrap() {
+        let name = file["name"].as_str().unwrap();
+        if name == "progress.jsonl" || name == "report.json" {
+            continue;
+        }
+        let served = api.get(file["url"].as_str().unwrap()).await.body;
+        let written = std::fs::read(out.join(name)).unwrap();
+        assert!(served == written, "{name} differs from fauna fit's");
+    }
+    server.stop().await;
+}
+
+/// A `fauna serve` child killed with SIGKILL mid-fit: after a restart the job
+/// is requeued (attempt 2) and completes; what was stored before is intact.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_server_requeues_its_running_job_after_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let spawn = || {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_fauna"))
+            .args([
+                "serve",
+                "--addr",
+                "127.0.0.1:0",
+                "--lease-secs",
+                "2",
+                "--db",
+            ])
+            .arg(dir.path().join("fauna.db"))
+            .arg("--data-dir")
+            .arg(dir.path().join("data"))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let addr = line
+            .trim()
+            .strip_prefix("fauna serve: listening on ")
+            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+            .to_string();
+        (child, Api::new(&addr))
+    };
+    let (mut first, api) = spawn();
+    let tid = api.upload_template("quad", TARGET_TETS).await["id"]
+        .as_i64()
+        .unwrap();
+    let set = api.annotate(tid, &[0, 1, 2]).await;
+    let done = api
+        .submit(&json!({ "template_id": tid, "annotation_set_id": set, "mode": "unbounded" }))
+        .await["id"]
+        .as_i64()
+        .unwrap();
+    assert_eq!(
+        api.wait_for(done, &["succeeded", "failed"]).await["status"],
+        "succeeded"
+    );
+    let before = api.get(&format!("/v1/jobs/{done}/results")).await.json();
+    let template_before = api.get(&format!("/v1/templates/{tid}")).await.json();
+    // Long enough to be killed while it runs, short enough to finish after.
+    let id = api.submit(&long_job(tid, set, 150)).await["id"]
+        .as_i64()
+        .unwrap();
+    let running = api.wait_for(id, &["running", "succeeded"]).await;
+    assert_eq!(
+        running["status"], "running",
+        "the fit ended before the kill"
+    );
+    first.kill().unwrap(); // SIGKILL
+    first.wait().unwrap();
+
+    let (mut second, api) = spawn();
+    let events = api.follow(id, None).await;
+    let states: Vec<(String, i64)> = events
+        .iter()
+        .filter(|e| e.1 == "state")
+        .map(|e| {
+            (
+                e.2["status"].as_str().unwrap().to_string(),
+                e.2["attempt"].as_i64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        states,
+        [
+            ("queued".to_string(), 0),
+            ("running".to_string(), 1),
+            ("queued".to_string(), 1),
+            ("running".to_string(), 2),
+            ("succeeded".to_string(), 2)
+        ]
+    );
+    let job = api.job(id).await;
+    assert_eq!(
+        (job["status"].clone(), job["attempt"].clone()),
+        (json!("succeeded"), json!(2))
+    );
+    assert!(api.get(&format!("/v1/jobs/{id}/results")).await.status == 200);
+    // Nothing stored before the crash is lost or corrupted.
+    assert_eq!(
+        api.get(&format!("/v1/templates/{tid}")).await.json(),
+        template_before
+    );
+    assert_eq!(
+        api.get(&format!("/v1/jobs/{done}/results")).await.json(),
+        before
+    );
+    for file in before["files"].as_array().unwrap() {
+        let r = api.get(file["url"].as_str().unwrap()).await;
+        assert_eq!(sha256_hex(&r.body), file["sha256"].as_str().unwrap());
+    }
+    let r = api.get("/readyz").await;
+    assert_eq!(r.status, 200);
+    second.kill().unwrap();
+    second.wait().unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn queued_and_running_jobs_can_be_cancelled() {
+    let mut server = TestServer::start(|_| {}).await;
+    let api = server.api.clone();
+    let tid = api.upload_template("quad", TARGET_TETS).await["id"]
+        .as_i64()
+        .unwrap();
+    let set = api.annotate(tid, &[0]).await;
+    let running = api.submit(&long_job(tid, set, 100_000)).await["id"]
+        .as_i64()
+        .unwrap();
+    assert_eq!(
+        api.wait_for(running, &["running"]).await["status"],
+        "running"
+    );
+    let queued = api.submit(&long_job(tid, set, 100_000)).await["id"]
+        .as_i64()
+        .unwrap();
+
+    // The template is in use.
+    let r = api.delete(&format!("/v1/templates/{tid}")).await;
+    assert_eq!(
+        (r.status, r.json()["error"]["code"].clone()),
+        (409, json!("template_in_use"))
+    );
+
+    let r = api
+        .post(&format!("/v1/jobs/{queued}/cancel"), &json!({}))
+        .await;
+    assert_eq!(r.status, 200);
+    assert_eq!(r.json()["status"], "cancelled");
+    assert_eq!(r.json()["attempt"], 0);
+
+    let r = api
+        .post(&format!("/v1/jobs/{running}/cancel"), &json!({}))
+        .await;
+    assert_eq!(r.status, 202);
+    assert_eq!(r.json()["cancel_requested"], true);
+    let events = api.follow(running, None).await;
+    assert_eq!(events.last().unwrap().2["status"], "cancelled");
+    let job = api.job(running).await;
+    assert_eq!(job["status"], "cancelled");
+
+    for id in [queued, running] {
+        let r = api.post(&format!("/v1/jobs/{id}/cancel"), &json!({})).await;
+        assert_eq!(
+            (r.status, r.json()["error"]["code"].clone()),
+            (409, json!("job_finished"))
+        );
+        let r = api.get(&format!("/v1/jobs/{id}/results")).await;
+        assert_eq!(
+            (r.status, r.json()["error"]["code"].clone()),
+            (409, json!("job_not_succeeded"))
+        );
+    }
+    let cancelled = api.get("/v1/jobs?status=cancelled").await.json();
+    assert_eq!(cancelled["items"].as_array().unwrap().len(), 2);
+    // Nothing uses the template any more.
+    assert_eq!(
+        api.delete(&format!("/v1/templates/{tid}")).await.status,
+        204
+    );
+    assert_eq!(api.get(&format!("/v1/jobs/{running}")).await.status, 404);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fifty_concurrent_submissions_get_consistent_ids_and_states() {
+    let mut server = TestServer::start(|c| c.workers = 2).await;
+    let api = server.api.clone();
+    let tid = api.upload_template("quad", TARGET_TETS).await["id"]
+        .as_i64()
+        .unwrap();
+    let set = api.annotate(tid, &[0, 1]).await;
+    let body = json!({
+        "template_id": tid, "annotation_set_id": set, "image_ids": ["img-001"], "mode": "unbounded",
+        "params": { "max_iter": 2 }
+    });
+    let tasks: Vec<_> = (0..50)
+        .map(|_| {
+            let api = api.clone();
+            let body = body.clone();
+            tokio::spawn(async move { api.submit(&body).await })
+        })
+        .collect();
+    let mut ids = BTreeSet::new();
+    for t in tasks {
+        let job = t.await.unwrap();
+        assert_eq!(job["image_ids"], json!(["img-001"]));
+        assert!(ids.insert(job["id"].as_i64().unwrap()), "duplicate id");
+    }
+    assert_eq!(ids.len(), 50);
+    // Cancel half of them while the workers run the others.
+    let cancels: Vec<_> = ids
+        .iter()
+        .copied()
+        .filter(|id| id % 2 == 0)
+        .map(|id| {
+            let api = api.clone();
+            tokio::spawn(async move {
+                (
+                    id,
+                    api.post(&format!("/v1/jobs/{id}/cancel"), &json!({})).await,
+                )
+            })
+        })
+        .collect();
+    for c in cancels {
+        let (id, r) = c.await.unwrap();
+        match r.status {
+            200 => assert_eq!(r.json()["status"], "cancelled"),
+            202 => assert_eq!(r.json()["status"], "running"),
+            409 => assert_eq!(
+                r.json()["error"]["details"]["status"],
+                "succeeded",
+                "job {id}"
+            ),
+            s => panic!("cancel of job {id} answered {s}"),
+        }
+    }
+    let mut finals = Vec::new();
+    for &id in &ids {
+        let job = api
+            .wait_for(id, &["succeeded", "cancelled", "failed"])
+            .await;
+        assert_ne!(job["status"], "failed", "{job}");
+        if id % 2 == 1 {
+            assert_eq!(job["status"], "succeeded");
+        }
+        // Every job's log starts queued and ends with its final state.
+        let events = api.follow(id, None).await;
+        assert_eq!(events[0].2["status"], "queued");
+        assert_eq!(events.last().unwrap().2["status"], job["status"]);
+        finals.push(job["status"].as_str().unwrap().to_string());
+    }
+    let listed = api.get("/v1/jobs?limit=1000").await.json();
+    let listed_ids: BTreeSet<i64> = listed["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|j| j["id"].as_i64().unwrap())
+        .collect();
+    assert_eq!(listed_ids, ids);
+    let page = api.get("/v1/jobs?limit=20").await.json();
+    assert_eq!(page["items"].as_array().unwrap().len(), 20);
+    let next = page["next_after"].as_i64().unwrap();
+    let rest = api
+        .get(&format!("/v1/jobs?limit=1000&after={next}"))
+        .await
+        .json();
+    assert_eq!(rest["items"].as_array().unwrap().len(), 30);
+    let metrics = String::from_utf8(api.get("/metrics").await.body).unwrap();
+    let succeeded = finals.iter().filter(|s| *s == "succeeded").count();
+    assert!(
+        metrics.contains(&format!("fauna_jobs{{state=\"succeeded\"}} {succeeded}")),
+        "{metrics}"
+    );
+    assert!(metrics.contains(&format!(
+        "fauna_jobs{{state=\"cancelled\"}} {}",
+        50 - succeeded
+    )));
+    assert!(metrics.contains(
+        "fauna_http_requests_total{method=\"POST\",route=\"/v1/jobs\",status=\"202\"} 50"
+    ));
+    assert!(metrics.contains("fauna_fit_seconds_count "));
+    server.stop().await;
+}
+
+fn code(r: &fauna::service::client::Reply) -> (u16, String) {
+    (
+        r.status,
+        r.json()["error"]["code"].as_str().unwrap_or("").to_string(),
+    )
+}
+
+/// Each bad input gets its status and error code, and the database is unchanged.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
+    let write = "write-token-0123456789";
+    let read = "read-token-0123456789";
+    let tokens =
+        fauna::service::auth::Tokens::parse(&format!("write {write}\nread {read}\n")).unwrap();
+    let mut server = TestServer::start(|c| {
+        c.tokens = Some(tokens);
+        c.max_upload_bytes = 2 << 20;
+        c.max_json_bytes = 256 << 10;
+    })
+    .await;
+    let anon = server.api.clone();
+    let api = anon.with_token(write);
+    let reader = anon.with_token(read);
+    let tid = api.upload_template("quad", TARGET_TETS).await["id"]
+        .as_i64()
+        .unwrap();
+    let set = api.annotate(tid, &[0]).await;
+    let done = api
+        .submit(&json!({ "template_id": tid, "annotation_set_id": set, "mode": "unbounded" }))
+        .await["id"]
+        .as_i64()
+        .unwrap();
+    assert_eq!(
+        api.wait_for(done, &["succeeded", "failed"]).await["status"],
+        "succeeded"
+    );
+    let snapshot = db_snapshot(&server.db_path()).await;
+
+    let obj = |text: &str| text.as_bytes().to_vec();
+    let upload = |api: &Api, ct: &'static str, body: Vec<u8>| {
+        let api = api.clone();
+        async move {
+            api.send(
+                Method::POST,
+                "/v1/templates?target_tets=300",
+                &[("content-type", ct)],
+                body,
+            )
+            .await
+        }
+    };
+    type Case = (&'static str, (u16, String), (u16, &'static str));
+    let mut cases: Vec<Case> = Vec::new();
+    let mut case = |name: &'static str, got: (u16, String), want: (u16, &'static str)| {
+        cases.push((name, got, want))
+    };
+    // Tokens.
+    case(
+        "no token",
+        code(&anon.get("/v1/jobs").await),
+        (401, "unauthorized"),
+    );
+    case(
+        "invalid token",
+        code(&anon.with_token("not-a-token-at-all").get("/v1/jobs").await),
+        (401, "invalid_token"),
+    );
+    case(
+        "read token writing",
+        code(
+            &reader
+                .post(&format!("/v1/jobs/{done}/cancel"), &json!({}))
+                .await,
+        ),
+        (403, "forbidden"),
+    );
+    case(
+        "read token uploading",
+        code(&upload(&reader, "model/obj", synth().1.clone()).await),
+        (403, "forbidden"),
+    );
+    assert_eq!(reader.get(&format!("/v1/jobs/{done}")).await.status, 200);
+    assert_eq!(anon.get("/healthz").await.status, 200);
+    // Bodies.
+    case(
+        "malformed json",
+        code(
+            &api.send(
+                Method::POST,
+                "/v1/jobs",
+                &[("content-type", "application/json")],
+                obj("{\"template_id\": "),
+            )
+            .await,
+        ),
+        (400, "malformed_json"),
+    );
+    case(
+        "json of the wrong shape",
+        code(&api.post("/v1/jobs", &json!({ "template_id": "one" })).await),
+        (422, "invalid_body"),
+    );
+    case(
+        "unknown field",
+        code(
+            &api.post(
+                "/v1/jobs",
+                &json!({ "template_id": tid, "annotation_set_id": set, "mode": "unbounded", "colour": 1 }),
+            )
+            .await,
+        ),
+        (422, "invalid_body"),
+    );
+    case(
+        "wrong content type for json",
+        code(
+            &api.send(
+                Method::POST,
+                "/v1/jobs",
+                &[("content-type", "text/plain")],
+                obj("{}"),
+            )
+            .await,
+        ),
+        (415, "unsupported_media_type"),
+    );
+    case(
+        "wrong content type for a mesh",
+        code(&upload(&api, "application/json", obj("{}")).await),
+        (415, "unsupported_media_type"),
+    );
+    case(
+        "oversize upload",
+        code(&upload(&api, "model/obj", vec![b'#'; 3 << 20]).await),
+        (413, "payload_too_large"),
+    );
+    let mut big = annotations(&[0]);
+    big["images"][0]["id"] = json!("x".repeat(300 << 10));
+    case(
+        "oversize json",
+        code(
+            &api.post(&format!("/v1/templates/{tid}/annotations"), &big)
+                .await,
+        ),
+        (413, "payload_too_large"),
+    );
+    case(
+        "empty mesh",
+        code(&upload(&api, "model/obj", Vec::new()).await),
+        (422, "invalid_mesh"),
+    );
+    case(
+        "non-manifold mesh",
+        code(
+            &upload(
+                &api,
+                "model/obj",
+                obj("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nv 0 -1 0\nf 1 2 3\nf 1 2 4\nf 1 2 5\n"),
+            )
+            .await,
+        ),
+        (422, "invalid_mesh"),
+    );
+    case(
+        "mesh of no known format",
+        code(&upload(&api, "application/octet-stream", obj("hello")).await),
+        (422, "invalid_format"),
+    );
+    // Clicks.
+    let mut out_of_range = annotations(&[0]);
+    out_of_range["images"][0]["clicks"][3]["vertex"] = json!(10_000_000);
+    let r = api
+        .post(&format!("/v1/templates/{tid}/annotations"), &out_of_range)
+        .await;
+    let issues = r.json()["error"]["details"]["issues"].clone();
+    assert_eq!(issues[0]["image"], "img-000");
+    assert_eq!(issues[0]["click"], 3);
+    case("click out of range", code(&r), (422, "invalid_annotations"));
+    let mut few = annotations(&[0]);
+    few["images"][0]["clicks"]
+        .as_array_mut()
+        .unwrap()
+        .truncate(5);
+    case(
+        "too few clicks",
+        code(
+            &api.post(&format!("/v1/templates/{tid}/annotations"), &few)
+                .await,
+        ),
+        (422, "invalid_annotations"),
+    );
+    // Unknown ids.
+    case(
+        "unknown template",
+        code(&api.get("/v1/templates/999").await),
+        (404, "not_found"),
+    );
+    case(
+        "unknown job",
+        code(&api.get("/v1/jobs/999").await),
+        (404, "not_found"),
+    );
+    case(
+        "unknown job events",
+        code(&api.get("/v1/jobs/999/events").await),
+        (404, "not_found"),
+    );
+    case(
+        "unknown prior",
+        code(&api.get("/v1/priors/999").await),
+        (404, "not_found"),
+    );
+    case(
+        "unknown route",
+        code(&api.get("/v1/nothing").await),
+        (404, "not_found"),
+    );
+    case(
+        "id not a number",
+        code(&api.get("/v1/jobs/abc").await),
+        (400, "invalid_path"),
+    );
+    case(
+        "method not allowed",
+        code(&api.send(Method::PUT, "/v1/jobs", &[], Vec::new()).await),
+        (405, "method_not_allowed"),
+    );
+    case(
+        "job on an unknown template",
+        code(
+            &api.post(
+                "/v1/jobs",
+                &json!({ "template_id": 999, "annotation_set_id": set, "mode": "unbounded" }),
+            )
+            .await,
+        ),
+        (404, "not_found"),
+    );
+    case(
+        "job with an unknown mode",
+        code(
+            &api.post(
+                "/v1/jobs",
+                &json!({ "template_id": tid, "annotation_set_id": set, "mode": "wobbly" }),
+            )
+            .await,
+        ),
+        (422, "invalid_mode"),
+    );
+    case(
+        "job with an unknown solver",
+        code(&api.post("/v1/jobs", &json!({ "template_id": tid, "annotation_set_id": set, "mode": "uniform", "solver": "magic" })).await),
+        (422, "invalid_solver"),
+    );
+    case(
+        "job with a negative eps",
+        code(&api.post("/v1/jobs", &json!({ "template_id": tid, "annotation_set_id": set, "mode": "unbounded", "params": { "eps": -1.0 } })).await),
+        (422, "invalid_params"),
+    );
+    case(
+        "job with unknown images",
+        code(&api.post("/v1/jobs", &json!({ "template_id": tid, "annotation_set_id": set, "mode": "unbounded", "image_ids": ["nope"] })).await),
+        (422, "invalid_image_ids"),
+    );
+    case(
+        "prior from an unbounded job",
+        code(
+            &api.post(
+                "/v1/priors",
+                &json!({ "job_id": done, "species": "cat", "name": "x" }),
+            )
+            .await,
+        ),
+        (422, "not_a_proposed_job"),
+    );
+    case(
+        "cancel a finished job",
+        code(
+            &api.post(&format!("/v1/jobs/{done}/cancel"), &json!({}))
+                .await,
+        ),
+        (409, "job_finished"),
+    );
+    case(
+        "bad Last-Event-ID",
+        code(
+            &api.send(
+                Method::GET,
+                &format!("/v1/jobs/{done}/events"),
+                &[("last-event-id", "x")],
+                Vec::new(),
+            )
+            .await,
+        ),
+        (400, "invalid_header"),
+    );
+    if bounded_solver_built() {
+        // ---- with a bounded solver: a prior may not be used on another template ----
+        let proposed = api
+            .submit(
+                &json!({ "template_id": tid, "annotation_set_id": set, "mode": "proposed",
+                "params": { "steps": 1, "max_iter": 1 } }),
+            )
+            .await["id"]
+            .as_i64()
+            .unwrap();
+        assert_eq!(
+            api.wait_for(proposed, &["succeeded", "failed"]).await["status"],
+            "succeeded"
+        );
+        let pid = api
+            .post(
+                "/v1/priors",
+                &json!({ "job_id": proposed, "species": "quadruped", "name": "p" }),
+            )
+            .await
+            .json()["id"]
+            .as_i64()
+            .unwrap();
+        let other = api.upload_template("other", 250).await["id"]
+            .as_i64()
+            .unwrap();
+        let other_set = api.annotate(other, &[0]).await;
+        let snapshot = db_snapshot(&server.db_path()).await;
+        let r = api
+            .post(
+                "/v1/jobs",
+                &json!({ "template_id": other, "annotation_set_id": other_set,
+                "mode": "prior", "prior_id": pid }),
+            )
+            .await;
+        assert_eq!(code(&r), (422, "prior_mismatch".to_string()));
+        let r = api
+            .post(
+                "/v1/jobs",
+                &json!({ "template_id": other, "annotation_set_id": set, "mode": "unbounded" }),
+            )
+            .await;
+        assert_eq!(code(&r), (422, "annotation_set_mismatch".to_string()));
+        assert_eq!(db_snapshot(&server.db_path()).await, snapshot);
+    } else {
+        eprintln!(
+            "no bounded solver in this build: the prior/template mismatch is checked with one"
+        );
+        case(
+            "prior job without a bounded solver",
+            code(&api.post("/v1/jobs", &json!({ "template_id": tid, "annotation_set_id": set, "mode": "prior", "prior_id": 1 })).await),
+            (422, "solver_unavailable"),
+        );
+    }
+    let wrong: Vec<_> = cases
+        .iter()
+        .filter(|(_, got, want)| (got.0, got.1.as_str()) != *want)
+        .collect();
+    assert!(wrong.is_empty(), "wrong answers: {wrong:#?}");
+    if !bounded_solver_built() {
+        assert_eq!(db_snapshot(&server.db_path()).await, snapshot);
+    }
+    server.stop().await;
+}
+
+/// Stale attempts, the reaper and max_attempts, on the queue's statements.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stale_attempt_cannot_write_and_lost_jobs_fail_after_max_attempts() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = db::Db::open(&dir.path().join("q.db"), 2).await.unwrap();
+    let mut tx = db.write().await.unwrap();
+    let template = db::rows::TemplateRow {
+        id: 0,
+        name: "t".into(),
+        species: None,
+        format: "obj".into(),
+        target_tets: 300,
+        seed: 1,
+        surface_vertices: 3,
+        surface_faces: 1,
+        tet_vertices: 4,
+        tets: 1,
+        report: "{}".into(),
+        dir: "templates/1".into(),
+        mesh_file: "mesh.obj".into(),
+        mesh_sha256: String::new(),
+        created_at: 0,
+    };
+    let tid = db::rows::insert_template(&mut tx, &template).await.unwrap();
+    let set = db::rows::insert_annotation_set(&mut tx, tid, None, 1, 6, "{}")
+        .await
+        .unwrap();
+    let job = jobs::insert(
+        &mut tx,
+        &jobs::NewJob {
+            template_id: tid,
+            annotation_set_id: set,
+            image_ids: None,
+            mode: "unbounded".into(),
+            solver: "sdp".into(),
+            params: "{}".into(),
+            prior_id: None,
+            max_attempts: 2,
+        },
+    )
+    .await
+    .unwrap();
+    tx.commit().await.unwrap();
+    // A lease that is already over: the worker "died".
+    let first = jobs::claim(&db, "a", -1).await.unwrap().unwrap();
+    assert_eq!(first.attempt, 1);
+    assert!(
+        jobs::claim(&db, "b", -1).await.unwrap().is_none(),
+        "claimed twice"
+    );
+    assert_eq!(
+        jobs::reap(&db, false).await.unwrap(),
+        vec![(job.id, "queued".to_string())]
+    );
+    let second = jobs::claim(&db, "b", 60_000).await.unwrap().unwrap();
+    assert_eq!(second.attempt, 2);
+    let record = json!({ "step": 1 });
+    assert!(!jobs::record_progress(&db, first, 1, &record).await.unwrap());
+    assert_eq!(
+        jobs::heartbeat(&db, first, 60_000).await.unwrap(),
+        jobs::Beat::Lost
+    );
+    assert!(!jobs::finish(&db, first, &jobs::Outcome::Cancelled)
+        .await
+        .unwrap());
+    assert_eq!(
+        jobs::heartbeat(&db, second, -1).await.unwrap(),
+        jobs::Beat::Held { cancel: false }
+    );
+    assert!(jobs::record_progress(&db, second, 1, &record)
+        .await
+        .unwrap());
+    let row = jobs::get(&db, job.id).await.unwrap().unwrap();
+    assert_eq!((row.status.as_str(), row.attempt), ("running", 2));
+    assert_eq!(jobs::progress(&db, &row).await.unwrap(), vec![record]);
+    // The second lease expired too: that was the last attempt.
+    assert_eq!(
+        jobs::reap(&db, false).await.unwrap(),
+        vec![(job.id, "failed".to_string())]
+    );
+    let row = jobs::get(&db, job.id).await.unwrap().unwrap();
+    assert_eq!(row.status, "failed");
+    assert!(row.error.unwrap().contains("attempt 2 of 2"));
+    assert!(!jobs::finish(&db, second, &jobs::Outcome::Cancelled)
+        .await
+        .unwrap());
+    db.close().await;
+}
+
+/// Shutdown stops a running fit at its next iteration and gives the job back
+/// to the queue; the next server runs it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn graceful_shutdown_releases_the_running_job() {
+    let mut server = TestServer::start(|_| {}).await;
+    let api = server.api.clone();
+    let tid = api.upload_template("quad", TARGET_TETS).await["id"]
+        .as_i64()
+        .unwrap();
+    let set = api.annotate(tid, &[0]).await;
+    let id = api.submit(&long_job(tid, set, 100_000)).await["id"]
+        .as_i64()
+        .unwrap();
+    api.wait_for(id, &["running"]).await;
+    server.stop().await;
+    let db = db::Db::open(&server.db_path(), 1).await.unwrap();
+    let row = jobs::get(&db, id).await.unwrap().unwrap();
+    assert_eq!((row.status.as_str(), row.attempt), ("queued", 1));
+    assert!(row.lease_owner.is_none());
+    db.close().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn probes_cors_compression_and_the_spec_are_served() {
+    let mut server =
+        TestServer::start(|c| c.cors_origins = vec!["https://lab.example".into()]).await;
+    let api = server.api.clone();
+    assert_eq!(api.get("/healthz").await.json()["status"], "ok");
+    assert_eq!(api.get("/readyz").await.json()["status"], "ready");
+    let metrics = String::from_utf8(api.get("/metrics").await.body).unwrap();
+    assert!(
+        metrics.contains("fauna_jobs{state=\"queued\"} 0"),
+        "{metrics}"
+    );
+    let spec = api.get("/openapi.yaml").await;
+    assert_eq!(
+        spec.body,
+        std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/openapi.yaml")).unwrap()
+    );
+    let gz = api
+        .send(
+            Method::GET,
+            "/openapi.yaml",
+            &[("accept-encoding", "gzip")],
+            Vec::new(),
+        )
+        .await;
+    assert_eq!(gz.header("content-encoding"), Some("gzip"));
+    let preflight = api
+        .client
+        .send(
+            Method::OPTIONS,
+            "/v1/jobs",
+            &[
+                ("origin", "https://lab.example"),
+                ("access-control-request-method", "POST"),
+                (
+                    "access-control-request-headers",
+                    "authorization,content-type",
+                ),
+            ],
+            Vec::new(),
+        )
+        .await
+        .unwrap();
+    assert_eq!(
+        preflight.header("access-control-allow-origin"),
+        Some("https://lab.example")
+    );
+    let other = api
+        .send(
+            Method::GET,
+            "/v1/jobs",
+            &[("origin", "https://elsewhere.example")],
+            Vec::new(),
+        )
+        .await;
+    assert!(other.header("access-control-allow-origin").is_none());
+    server.stop().await;
+}
+
+#[test]
+fn serve_refuses_a_public_address_without_tokens() {
+    let out = Command::new(env!("CARGO_BIN_EXE_fauna"))
+        .args(["serve", "--addr", "0.0.0.0:0", "--db"])
+        .arg(std::env::temp_dir().join("fauna-never.db"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("loopback"), "{stderr}");
+}
+
+#[test]
+#[should_panic(expected = "does not match")]
+fn the_spec_check_catches_an_answer_that_breaks_its_schema() {
+    let mut headers = axum::http::HeaderMap::new();
+    headers.insert("content-type", "application/json".parse().unwrap());
+    let reply = fauna::service::client::Reply {
+        status: 200,
+        headers,
+        body: br#"{"id": "seven", "status": "queued"}"#.to_vec(),
+    };
+    check_against_spec(&Method::GET, "/v1/jobs/7", &reply);
+}
