@@ -300,10 +300,14 @@ async fn whole_flow_from_upload_to_a_fit_with_a_stored_prior() {
             .body,
     )
     .unwrap();
-    assert_eq!(
-        stiffness["bound"],
-        serde_json::from_slice::<Value>(&file.body).unwrap()["bound"]
-    );
+    // The last step of the `prior` schedule is the prior's bounds (up to rounding).
+    let prior_bounds = serde_json::from_slice::<Value>(&file.body).unwrap()["bound"].clone();
+    let fitted = stiffness["bound"].as_array().unwrap();
+    assert_eq!(fitted.len(), tets);
+    for (a, b) in fitted.iter().zip(prior_bounds.as_array().unwrap()) {
+        let (a, b) = (a.as_f64().unwrap(), b.as_f64().unwrap());
+        assert!((a - b.max(1.01)).abs() < 1e-9, "{a} vs the prior's {b}");
+    }
     assert_eq!(api.delete(&format!("/v1/priors/{pid}")).await.status, 204);
     server.stop().await;
 }
@@ -934,6 +938,8 @@ async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
         ),
         (400, "invalid_header"),
     );
+    // None of the refused requests above wrote anything.
+    assert_eq!(db_snapshot(&server.db_path()).await, snapshot);
     if bounded_solver_built() {
         // ---- with a bounded solver: a prior may not be used on another template ----
         let proposed = api
