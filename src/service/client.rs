@@ -51,6 +51,14 @@ impl Client {
         }
     }
 
+    /// The same server and token on a new connection pool.
+    pub fn fresh(&self) -> Client {
+        Client {
+            token: self.token.clone(),
+            ..Client::new(&self.base)
+        }
+    }
+
     pub fn with_token(&self, token: Option<&str>) -> Client {
         Client {
             token: token.map(str::to_string),

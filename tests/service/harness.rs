@@ -234,6 +234,30 @@ impl Api {
         reply
     }
 
+    /// For bodies over the limit: the server answers 413 before reading them
+    /// and closes, so the reset may reach a client still writing before the
+    /// answer does (an HTTP/1 early-response race); a fresh connection is
+    /// tried a few times.
+    pub async fn send_oversize(
+        &self,
+        method: Method,
+        path: &str,
+        headers: &[(&str, &str)],
+        body: Vec<u8>,
+    ) -> Reply {
+        for _ in 0..5 {
+            let fresh = self.client.fresh();
+            if let Ok(reply) = fresh
+                .send(method.clone(), path, headers, body.clone())
+                .await
+            {
+                check_against_spec(&method, path, &reply);
+                return reply;
+            }
+        }
+        panic!("no answer to the oversize {method} {path}");
+    }
+
     pub async fn get(&self, path: &str) -> Reply {
         self.send(Method::GET, path, &[], Vec::new()).await
     }

@@ -775,7 +775,15 @@ async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
     );
     case(
         "oversize upload",
-        code(&upload(&api, "model/obj", vec![b'#'; 3 << 20]).await),
+        code(
+            &api.send_oversize(
+                Method::POST,
+                "/v1/templates?target_tets=300",
+                &[("content-type", "model/obj")],
+                vec![b'#'; 3 << 20],
+            )
+            .await,
+        ),
         (413, "payload_too_large"),
     );
     let mut big = annotations(&[0]);
@@ -783,8 +791,13 @@ async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
     case(
         "oversize json",
         code(
-            &api.post(&format!("/v1/templates/{tid}/annotations"), &big)
-                .await,
+            &api.send_oversize(
+                Method::POST,
+                &format!("/v1/templates/{tid}/annotations"),
+                &[("content-type", "application/json")],
+                big.to_string().into_bytes(),
+            )
+            .await,
         ),
         (413, "payload_too_large"),
     );
