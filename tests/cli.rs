@@ -75,7 +75,7 @@ fn bad_inputs_exit_1_with_a_message_naming_the_file() {
 }
 
 #[test]
-fn fit_refuses_a_missing_prior_and_bounded_modes_without_a_solver() {
+fn fit_refuses_a_missing_prior_and_a_solver_not_in_the_build() {
     let dir = tempfile::tempdir().unwrap();
     let synth = dir.path().join("s");
     assert!(
@@ -104,11 +104,21 @@ fn fit_refuses_a_missing_prior_and_bounded_modes_without_a_solver() {
     assert!(stderr(&o).contains("--prior"), "{}", stderr(&o));
     let o = fauna(&[&base[..], &["--mode", "sideways"]].concat());
     assert_eq!(o.status.code(), Some(2));
+    let o = fauna(&[&base[..], &["--mode", "proposed", "--solver", "simplex"]].concat());
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("admm or sdp"), "{}", stderr(&o));
     if !cfg!(feature = "sdp") {
         let o = fauna(
             &[
                 &base[..],
-                &["--mode", "proposed", "--out", out.to_str().unwrap()],
+                &[
+                    "--mode",
+                    "proposed",
+                    "--solver",
+                    "sdp",
+                    "--out",
+                    out.to_str().unwrap(),
+                ],
             ]
             .concat(),
         );
@@ -127,8 +137,8 @@ fn demo_writes_the_dataset_and_the_prepared_template_then_prepare_accepts_its_te
         out.to_str().unwrap(),
         "--images",
         "4",
-        "--mode",
-        "unbounded",
+        "--target-tets",
+        "400",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);

@@ -20,6 +20,10 @@ pub enum BenchCommand {
     /// Time a fit of the synthetic animal: wall time, peak memory, and the
     /// convex solves (count, iterations, seconds each).
     Fit(FitBench),
+    /// The same fit with the sdp and admm solvers: energies, the distance
+    /// between their surfaces, timings (needs the `sdp` feature).
+    #[cfg(feature = "sdp")]
+    Compare(super::bench_compare::CompareBench),
     /// Latency of `GET /v1/jobs/{id}` under concurrent clients while fits
     /// run, and job submissions per second, on an in-process server.
     #[cfg(feature = "service")]
@@ -41,7 +45,7 @@ pub struct FitBench {
     #[arg(long, default_value_t = 10)]
     max_iter: usize,
     /// The convex solver of the bounded modes.
-    #[arg(long, default_value = "sdp")]
+    #[arg(long, default_value = "admm")]
     solver: SolverKind,
 }
 
@@ -61,6 +65,8 @@ pub fn run(command: BenchCommand) -> Result<()> {
     match command {
         BenchCommand::Prepare(args) => bench_prepare(&args),
         BenchCommand::Fit(args) => bench_fit(&args),
+        #[cfg(feature = "sdp")]
+        BenchCommand::Compare(args) => super::bench_compare::run(&args),
         #[cfg(feature = "service")]
         BenchCommand::Serve(args) => super::bench_serve::run(&args),
     }
@@ -72,7 +78,7 @@ fn bench_prepare(args: &PrepareBench) -> Result<()> {
         generate(&SynthParams::default())?.template.mesh,
     )];
     match sumner_cat(&args.data) {
-        Ok(cat) => meshes.push(("sumner-cat".into(), cat)),
+        Ok((cat, _)) => meshes.push(("sumner-cat".into(), cat)),
         Err(e) => println!("skipping the Sumner cat: {e:#}"),
     }
     let params = PrepareParams {
@@ -169,9 +175,10 @@ fn peak_memory() -> Option<u64> {
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
-/// The Sumner cat reference mesh, unpacked from the data directory's archive
-/// into a temporary directory with the system `tar`.
-fn sumner_cat(data: &Path) -> Result<SurfaceMesh> {
+/// The Sumner cat reference mesh and its poses (`cat-NN.obj`, in name
+/// order), unpacked from the data directory's archive into a temporary
+/// directory with the system `tar`.
+pub fn sumner_cat(data: &Path) -> Result<(SurfaceMesh, Vec<SurfaceMesh>)> {
     let archive = data.join("sumner-cat-poses.tgz");
     if !archive.is_file() {
         bail!("{} not found", archive.display());
@@ -188,10 +195,25 @@ fn sumner_cat(data: &Path) -> Result<SurfaceMesh> {
     if !status.success() {
         bail!("tar could not unpack {}", archive.display());
     }
-    let mesh = read_mesh(
-        &dir.join("cat-poses/cat-reference.obj"),
-        &ReadOptions::default(),
-    );
+    let read = |path: &Path| read_mesh(path, &ReadOptions::default()).map(|m| m.mesh);
+    let meshes = (|| {
+        let poses_dir = dir.join("cat-poses");
+        let reference = read(&poses_dir.join("cat-reference.obj"))?;
+        let mut names: Vec<PathBuf> = std::fs::read_dir(&poses_dir)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("cat-0") || n.starts_with("cat-1"))
+            })
+            .collect();
+        names.sort();
+        let poses = names
+            .iter()
+            .map(|p| read(p))
+            .collect::<Result<Vec<_>, _>>()?;
+        anyhow::Ok((reference, poses))
+    })();
     let _ = std::fs::remove_dir_all(&dir);
-    Ok(mesh?.mesh)
+    meshes
 }

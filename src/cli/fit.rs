@@ -25,8 +25,9 @@ pub struct FitArgs {
     /// stiffness.json of an earlier `proposed` fit on the same template (mode `prior`).
     #[arg(long)]
     prior: Option<PathBuf>,
-    /// The convex solver of the bounded modes: `sdp` (Clarabel, needs --features sdp).
-    #[arg(long, default_value = "sdp")]
+    /// The convex solver of the bounded modes: `admm` (fauna's own) or `sdp`
+    /// (Clarabel, the exact reference; needs --features sdp).
+    #[arg(long, default_value = "admm")]
     solver: SolverKind,
     /// Output directory.
     #[arg(long, default_value = "fauna-fit")]

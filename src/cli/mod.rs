@@ -1,6 +1,8 @@
 //! `fauna` subcommands. Exit codes: 0 success, 1 failure, 2 usage error.
 
 mod bench;
+#[cfg(feature = "sdp")]
+mod bench_compare;
 #[cfg(feature = "service")]
 mod bench_serve;
 mod fit;
@@ -127,9 +129,9 @@ struct DemoArgs {
     /// Approximate number of tets.
     #[arg(long, default_value_t = 1500)]
     target_tets: usize,
-    /// The fit's mode (default: `proposed` with the `sdp` feature, else `unbounded`).
-    #[arg(long)]
-    mode: Option<Mode>,
+    /// The fit's mode.
+    #[arg(long, default_value = "proposed")]
+    mode: Mode,
 }
 
 fn non_negative(text: &str) -> Result<f64, String> {
@@ -223,11 +225,7 @@ pub(crate) fn run_prepare(
 fn demo(args: &DemoArgs) -> Result<()> {
     let synth_dir = args.out.join("synth");
     synth(&synth_dir, &args.params)?;
-    let mode = args.mode.unwrap_or(if cfg!(feature = "sdp") {
-        Mode::Proposed
-    } else {
-        Mode::Unbounded
-    });
+    let mode = args.mode;
     let fit_args = fit::FitArgs::demo(
         &synth_dir,
         &args.out.join("fit"),
@@ -249,9 +247,6 @@ fn demo(args: &DemoArgs) -> Result<()> {
             last.flipped_tets,
             result.seconds
         );
-    }
-    if !cfg!(feature = "sdp") && mode == Mode::Unbounded {
-        println!("\nmode `unbounded`: the bounded modes need the exact solver, `cargo run --release --features sdp -- demo` (needs libopenblas-dev, libgfortran-12-dev)");
     }
     println!(
         "demo: synthetic animal in {}, fit ({mode}) in {}",

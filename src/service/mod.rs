@@ -25,7 +25,7 @@ use std::time::Duration;
 use tokio::sync::{broadcast, watch, Notify};
 
 /// The solver of bounded modes when a job does not name one.
-pub const DEFAULT_SOLVER: SolverKind = SolverKind::Sdp;
+pub const DEFAULT_SOLVER: SolverKind = SolverKind::Admm;
 
 /// How `fauna serve` runs.
 #[derive(Debug, Clone)]
