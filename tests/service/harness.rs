@@ -39,11 +39,6 @@ pub fn annotations(images: &[usize]) -> Value {
     serde_json::to_value(&a).unwrap()
 }
 
-/// Whether this build can run the bounded modes (`proposed`, `prior`).
-pub fn bounded_solver_built() -> bool {
-    service::DEFAULT_SOLVER.bounded_solver().is_ok()
-}
-
 pub struct TestServer {
     pub dir: tempfile::TempDir,
     pub server: Option<Server>,

@@ -1,6 +1,6 @@
 //! `fauna serve` end to end: real servers on ephemeral loopback ports, real
-//! SQLite files in temporary directories, small templates (300 tets) and
-//! `unbounded` fits wherever the bounded solver is not in the build.
+//! SQLite files in temporary directories, small templates (300 tets);
+//! bounded fits with the default solver (admm).
 
 #![cfg(all(feature = "service", feature = "tetgen"))]
 
@@ -116,16 +116,8 @@ async fn whole_flow_from_upload_to_a_fit_with_a_stored_prior() {
         .json();
     assert_eq!(full["annotations"], annotations(&[0, 1, 2]));
 
-    // `proposed` needs a bounded solver; without one the flow runs `unbounded`.
-    let bounded = bounded_solver_built();
-    let (mode, params) = if bounded {
-        ("proposed", json!({ "steps": 2, "max_iter": 2 }))
-    } else {
-        eprintln!(
-            "no bounded solver in this build: the flow fits `unbounded`, the prior part is skipped"
-        );
-        ("unbounded", json!({}))
-    };
+    // `proposed` with the default solver (admm)
+    let (mode, params) = ("proposed", json!({ "steps": 2, "max_iter": 2 }));
     let job = api
         .submit(&json!({
             "template_id": tid, "annotation_set_id": set, "mode": mode, "params": params
@@ -134,7 +126,7 @@ async fn whole_flow_from_upload_to_a_fit_with_a_stored_prior() {
     let id = job["id"].as_i64().unwrap();
     assert_eq!(job["status"], "queued");
     let steps = job["progress"]["steps_total"].as_u64().unwrap() as usize;
-    assert_eq!(steps, if bounded { 2 } else { 1 });
+    assert_eq!(steps, 2);
 
     let events = api.follow(id, None).await;
     let ids: Vec<i64> = events.iter().map(|e| e.0).collect();
@@ -223,33 +215,7 @@ async fn whole_flow_from_upload_to_a_fit_with_a_stored_prior() {
         .await;
     assert_eq!(missing.status, 404);
 
-    if !bounded {
-        // Without a bounded solver no job learns a stiffness: the prior
-        // routes refuse what they must, and a `prior` job cannot be queued.
-        let r = api
-            .post(
-                "/v1/priors",
-                &json!({ "job_id": id, "species": "quadruped", "name": "lab" }),
-            )
-            .await;
-        assert_eq!(
-            (r.status, r.json()["error"]["code"].clone()),
-            (422, json!("not_a_proposed_job"))
-        );
-        let r = api
-            .post(
-                "/v1/jobs",
-                &json!({ "template_id": tid, "annotation_set_id": set, "mode": "prior", "prior_id": 1 }),
-            )
-            .await;
-        assert_eq!(
-            (r.status, r.json()["error"]["code"].clone()),
-            (422, json!("solver_unavailable"))
-        );
-        server.stop().await;
-        return;
-    }
-    // ---- with a bounded solver: store the prior, fit a new image with it ----
+    // ---- store the prior, fit a new image with it ----
     let r = api
         .post(
             "/v1/priors",
@@ -951,10 +917,17 @@ async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
         ),
         (400, "invalid_header"),
     );
+    if cfg!(not(feature = "sdp")) {
+        case(
+            "the sdp solver in a build without it",
+            code(&api.post("/v1/jobs", &json!({ "template_id": tid, "annotation_set_id": set, "mode": "proposed", "solver": "sdp" })).await),
+            (422, "solver_unavailable"),
+        );
+    }
     // None of the refused requests above wrote anything.
     assert_eq!(db_snapshot(&server.db_path()).await, snapshot);
-    if bounded_solver_built() {
-        // ---- with a bounded solver: a prior may not be used on another template ----
+    {
+        // ---- a prior may not be used on another template ----
         let proposed = api
             .submit(
                 &json!({ "template_id": tid, "annotation_set_id": set, "mode": "proposed",
@@ -997,24 +970,12 @@ async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
             .await;
         assert_eq!(code(&r), (422, "annotation_set_mismatch".to_string()));
         assert_eq!(db_snapshot(&server.db_path()).await, snapshot);
-    } else {
-        eprintln!(
-            "no bounded solver in this build: the prior/template mismatch is checked with one"
-        );
-        case(
-            "prior job without a bounded solver",
-            code(&api.post("/v1/jobs", &json!({ "template_id": tid, "annotation_set_id": set, "mode": "prior", "prior_id": 1 })).await),
-            (422, "solver_unavailable"),
-        );
     }
     let wrong: Vec<_> = cases
         .iter()
         .filter(|(_, got, want)| (got.0, got.1.as_str()) != *want)
         .collect();
     assert!(wrong.is_empty(), "wrong answers: {wrong:#?}");
-    if !bounded_solver_built() {
-        assert_eq!(db_snapshot(&server.db_path()).await, snapshot);
-    }
     server.stop().await;
 }
 
