@@ -186,6 +186,41 @@ pub trait ConvexSolver {
 }
 
 impl ConvexProblem<'_> {
+    /// Checks what a bounded solver relies on: bounds, one c_j (if fixed)
+    /// and one rotation per tet, at least one image, and vertex indices (pins
+    /// and clicks) within the mesh.
+    pub fn check_bounded(&self) -> Result<(), SolveError> {
+        let (n, m) = (self.gradient.operator.ncols(), self.gradient.tets());
+        match &self.bounds {
+            Bounds::None => return Err(SolveError::Unsupported("unbounded problems")),
+            Bounds::Fixed(c) if c.len() != m => {
+                return Err(SolveError::Unsupported("bounds that are not one per tet"))
+            }
+            Bounds::Fixed(_) | Bounds::Learned { .. } => {}
+        }
+        if self.images.is_empty() {
+            return Err(SolveError::Unsupported("a problem without images"));
+        }
+        for image in &self.images {
+            if image.rotations.len() != m {
+                return Err(SolveError::Unsupported(
+                    "rotations that are not one per tet",
+                ));
+            }
+            let in_range = |k: u32| (k as usize) < n;
+            if !in_range(image.pin.0)
+                || !image
+                    .clicks
+                    .iter()
+                    .flat_map(|(row, _)| row)
+                    .all(|&(k, _)| in_range(k))
+            {
+                return Err(SolveError::Unsupported("vertex indices beyond the mesh"));
+            }
+        }
+        Ok(())
+    }
+
     /// The terms of f at U (one vertex list per image) and bounds `c`
     /// (s_j = c_j − 1 − ε is counted only for `Bounds::Learned`).
     pub fn energy(&self, vertices: &[Vec<Vec3>], bounds: Option<&[f64]>) -> Energy {

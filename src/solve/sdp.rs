@@ -411,34 +411,8 @@ impl Program {
     fn new(problem: &ConvexProblem) -> Result<Program, SolveError> {
         let gradient = problem.gradient;
         let (n, m) = (gradient.operator.ncols(), gradient.tets());
-        let learned = match &problem.bounds {
-            Bounds::None => return Err(SolveError::Unsupported("unbounded problems")),
-            Bounds::Fixed(c) if c.len() != m => {
-                return Err(SolveError::Unsupported("bounds that are not one per tet"))
-            }
-            Bounds::Fixed(_) => false,
-            Bounds::Learned { .. } => true,
-        };
-        if problem.images.is_empty() {
-            return Err(SolveError::Unsupported("a problem without images"));
-        }
-        for image in &problem.images {
-            if image.rotations.len() != m {
-                return Err(SolveError::Unsupported(
-                    "rotations that are not one per tet",
-                ));
-            }
-            let in_range = |k: u32| (k as usize) < n;
-            if !in_range(image.pin.0)
-                || !image
-                    .clicks
-                    .iter()
-                    .flat_map(|(row, _)| row)
-                    .all(|&(k, _)| in_range(k))
-            {
-                return Err(SolveError::Unsupported("vertex indices beyond the mesh"));
-            }
-        }
+        problem.check_bounded()?;
+        let learned = matches!(problem.bounds, Bounds::Learned { .. });
         let layout = Layout {
             images: problem.images.len(),
             vertices: n,

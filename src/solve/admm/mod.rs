@@ -308,25 +308,15 @@ impl ConvexSolver for AdmmSolver {
             gradient.tets(),
             problem.images.len(),
         );
+        problem.check_bounded()?;
         let rule = match &problem.bounds {
-            Bounds::None => return Err(SolveError::Unsupported("unbounded problems")),
-            Bounds::Fixed(c) if c.len() != m => {
-                return Err(SolveError::Unsupported("bounds that are not one per tet"))
-            }
             Bounds::Fixed(c) => BoundRule::Fixed(c),
             Bounds::Learned { eps, eta } => BoundRule::Learned {
                 floor: 1.0 + eps,
                 penalty: images as f64 * eta,
             },
+            Bounds::None => return Err(SolveError::Unsupported("unbounded problems")),
         };
-        if images == 0 {
-            return Err(SolveError::Unsupported("a problem without images"));
-        }
-        if problem.images.iter().any(|i| i.rotations.len() != m) {
-            return Err(SolveError::Unsupported(
-                "rotations that are not one per tet",
-            ));
-        }
         let settings = self.settings;
         let shape = (n, m, images);
         let (rho, mut state) = match self.warm.take() {
