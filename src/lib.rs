@@ -13,6 +13,10 @@
 //! - [`annotations`]: the `annotations.json` click format;
 //! - [`camera`]: the weak-perspective camera (eqn:camera);
 //! - [`prepare`]: template → normalised surface, tet mesh, embedding, report;
+//! - [`solve`]: the convex problem for fixed cameras and rotations
+//!   (eqn:opt_convex) and its solvers: sparse least squares (`unbounded`),
+//!   fauna's ADMM (the default) and Clarabel's SDP (feature `sdp`);
+//! - [`fit`]: Algorithm 1, the modes and schedules, and the fit's artefacts;
 //! - [`service`] (feature `service`): `fauna serve`, the HTTP API and job
 //!   queue around [`fit`].
 //!
