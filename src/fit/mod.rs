@@ -12,7 +12,7 @@ use crate::solve::unbounded::LeastSquaresSolver;
 use crate::solve::{
     stiffness, Bounds, ConvexProblem, ConvexSolver, Energy, ImageTerm, SolveError, SolverKind,
 };
-use crate::tet::deform::{closest_rotation, DeformationGradient};
+use crate::tet::deform::{closest_rotation, distortion as tet_distortion, DeformationGradient};
 use crate::tet::embed::{apply_row, MlsRow};
 use nalgebra::{Matrix2x3, Matrix3, Rotation3, Vector2};
 use serde::{Deserialize, Serialize};
@@ -646,12 +646,7 @@ fn distortion(
             if a.determinant() <= 0.0 {
                 d.flipped += 1;
             }
-            let s = a.singular_values();
-            let value = if s.min() > 0.0 {
-                s.max().max(1.0 / s.min())
-            } else {
-                f64::INFINITY
-            };
+            let value = tet_distortion(a);
             let bound = if mode == Mode::Unbounded {
                 1.0 + eps
             } else {

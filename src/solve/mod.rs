@@ -115,10 +115,11 @@ pub enum SolveError {
 }
 
 /// The solvers of the bounded modes (DESIGN.md §3.6), by their CLI/API name.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SolverKind {
     /// fauna's ADMM (pure Rust, the default).
+    #[default]
     Admm,
     /// The exact SDP with Clarabel (cargo feature `sdp`), the reference.
     Sdp,
@@ -158,12 +159,6 @@ impl std::str::FromStr for SolverKind {
             .into_iter()
             .find(|k| k.name() == text)
             .ok_or_else(|| format!("unknown solver {text:?}: expected admm or sdp"))
-    }
-}
-
-impl Default for SolverKind {
-    fn default() -> Self {
-        SolverKind::Admm
     }
 }
 

@@ -86,6 +86,18 @@ impl DeformationGradient {
     }
 }
 
+/// max(σmax(A), 1/σmin(A)): how far A is from a rotation in the paper's
+/// bound max(‖A‖₂, ‖A⁻¹‖₂) ≤ c (∞ for a singular A; a reflection is not
+/// told apart, check det A for flips).
+pub fn distortion(a: &Matrix3<f64>) -> f64 {
+    let s = a.singular_values();
+    if s.min() > 0.0 {
+        s.max().max(1.0 / s.min())
+    } else {
+        f64::INFINITY
+    }
+}
+
 /// The rotation closest to `a` in the Frobenius norm (polar decomposition with
 /// a sign-fixed SVD, so the result is proper even when det a ≤ 0).
 pub fn closest_rotation(a: &Matrix3<f64>) -> Matrix3<f64> {

@@ -42,6 +42,7 @@ pub mod projection;
 use super::normal::{ArapLaplacian, ImageSystem};
 use super::{Bounds, ConvexProblem, ConvexSolution, ConvexSolver, SolveError};
 use crate::mesh::Vec3;
+use crate::tet::deform::distortion;
 use anderson::Anderson;
 use nalgebra::Matrix3;
 use projection::{optimal_bound, ConePart, SpectralPart};
@@ -350,7 +351,7 @@ impl ConvexSolver for AdmmSolver {
         let mut last: Option<Step> = None;
         while iterations < settings.max_iterations.max(1) {
             iterations += 1;
-            let step = iteration.run(&state, &mut bounds)?;
+            let mut step = iteration.run(&state, &mut bounds)?;
             let rho = iteration.rho;
             // ‖A − Z‖² + ‖ΔZ‖², non-increasing along plain ADMM (He & Yuan 2015)
             let combined = step.sums.primal + step.sums.change;
@@ -373,6 +374,7 @@ impl ConvexSolver for AdmmSolver {
                 match rule {
                     BoundRule::Learned { .. } => {
                         status = "Solved";
+                        state = std::mem::take(&mut step.state);
                         last = Some(step);
                         break;
                     }
@@ -390,6 +392,7 @@ impl ConvexSolver for AdmmSolver {
                         }
                         if met {
                             status = "Solved";
+                            state = std::mem::take(&mut step.state);
                             last = Some(step);
                             break;
                         }
@@ -397,7 +400,7 @@ impl ConvexSolver for AdmmSolver {
                     }
                 }
             }
-            let mut next = step.state.clone();
+            let mut next = std::mem::take(&mut step.state);
             // residual balancing (Boyd et al. 2011, §3.4.1), every 5 iterations
             let lag = (primal / primal_tol) / (dual / dual_tol).max(1e-300);
             let scale = if lag > 5.0 {
@@ -456,7 +459,7 @@ impl ConvexSolver for AdmmSolver {
         self.warm = Some(WarmStart {
             shape,
             rho: iteration.rho,
-            state: step.state,
+            state,
         });
         Ok(ConvexSolution {
             vertices: step.vertices,
@@ -479,10 +482,10 @@ fn tet_distortion(gradients: &[Vec<Matrix3<f64>>]) -> Vec<f64> {
                 .iter()
                 .map(|a| {
                     if a[j].determinant() <= 0.0 {
-                        return f64::INFINITY;
+                        f64::INFINITY
+                    } else {
+                        distortion(&a[j])
                     }
-                    let s = a[j].singular_values();
-                    s.max().max(1.0 / s.min())
                 })
                 .fold(0.0, f64::max)
         })
