@@ -27,6 +27,7 @@ pub mod annotations;
 pub mod camera;
 pub mod fit;
 pub mod fsutil;
+pub mod mat3;
 pub mod mesh;
 pub mod prepare;
 #[cfg(feature = "service")]

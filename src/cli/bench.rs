@@ -153,7 +153,7 @@ fn bench_fit(args: &FitBench) -> Result<()> {
     let seconds: Vec<f64> = solves.iter().map(|s| s.seconds).collect();
     let iterations: Vec<usize> = solves.iter().map(|s| s.iterations).collect();
     println!(
-        "fit {} × {} tets, mode {}, solver {name}: {:.1} s wall, peak memory {}, {} solves, {:.2} s per solve (max {:.2}), {:.1} solver iterations per solve (max {})",
+        "fit {} × {} tets, mode {}, solver {name}: {:.1} s wall, peak memory {}, {} solves, {:.2} s per solve (max {:.2}), {:.1} solver iterations per solve (max {}), final energy {:.8}, max distortion / bound {:.6}",
         args.images,
         template.tets.tets.len(),
         args.mode,
@@ -164,6 +164,8 @@ fn bench_fit(args: &FitBench) -> Result<()> {
         seconds.iter().copied().fold(0.0, f64::max),
         iterations.iter().sum::<usize>() as f64 / iterations.len().max(1) as f64,
         iterations.iter().copied().max().unwrap_or(0),
+        result.energy.total,
+        result.records.last().map_or(f64::NAN, |r| r.max_distortion_over_bound),
     );
     Ok(())
 }

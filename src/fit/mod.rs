@@ -355,7 +355,14 @@ pub fn fit(
         let mut stop_reason = "max_iter";
         let mut iterations = 0;
         let mut step_statuses: Vec<String> = Vec::new();
-        for _ in 0..params.max_iter.max(1) {
+        // Inexact solves: a step starts loose and asks each solve for a tenth
+        // of the change the last outer iteration made, down to a tenth of
+        // the outer tolerance; it ends only after a solve at that floor
+        // (converged, or its last outer iteration).
+        let (floor, loosest) = (0.1 * params.tolerance, 10.0 * params.tolerance);
+        let mut accuracy = loosest;
+        let outer = params.max_iter.max(1);
+        for iteration in 0..outer {
             if cancel.load(Ordering::Relaxed) {
                 return Err(FitError::Cancelled);
             }
@@ -375,6 +382,10 @@ pub fn fit(
                 bounds: stage.clone(),
             };
             let current: Vec<Vec<Vec3>> = states.iter().map(|s| s.vertices.clone()).collect();
+            if iteration + 1 == outer {
+                accuracy = floor;
+            }
+            solver.relax_to(accuracy);
             let solution = solver.solve(&problem, &current)?;
             solves.push(SolveStats {
                 status: solution.status.clone(),
@@ -398,10 +409,12 @@ pub fn fit(
                 (energy.total - e).abs() / e.abs().max(1e-12)
             });
             previous_energy = Some(energy.total);
-            if change < params.tolerance || energy_change < params.tolerance {
+            if (change < params.tolerance || energy_change < params.tolerance) && accuracy <= floor
+            {
                 stop_reason = "converged";
                 break;
             }
+            accuracy = (0.1 * change.min(energy_change)).clamp(floor, loosest);
         }
         for s in &step_statuses {
             if !statuses.contains(s) {

@@ -178,6 +178,12 @@ pub trait ConvexSolver {
         problem: &ConvexProblem,
         start: &[Vec<Vec3>],
     ) -> Result<ConvexSolution, SolveError>;
+
+    /// The relative accuracy the next solves need: an iterative solver may
+    /// stop there instead of at its own, tighter, tolerance (the outer loop
+    /// of a fit asks for less while it is far from converged). Exact
+    /// solvers ignore it.
+    fn relax_to(&mut self, _accuracy: f64) {}
 }
 
 impl ConvexProblem<'_> {

@@ -15,8 +15,8 @@ use super::{ImageTerm, SolveError};
 use crate::mesh::Vec3;
 use crate::tet::deform::DeformationGradient;
 use faer::prelude::Solve;
-use faer::sparse::linalg::solvers::Llt;
-use faer::sparse::{SparseColMat, Triplet};
+use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
+use faer::sparse::{Argsort, Pair, SparseColMat, SparseColMatRef, SymbolicSparseColMat};
 use faer::{Mat, Side};
 use nalgebra::Matrix3;
 
@@ -44,11 +44,104 @@ impl ArapLaplacian {
 }
 
 /// One image's factored system H and the target-independent part of b.
+///
+/// H = κ L + C keeps its two parts on one sparsity pattern with its
+/// symbolic Cholesky: a new κ (ADMM's ρ) costs one numeric factorisation,
+/// and so does a new camera for the same clicked vertices ([`Self::update`]).
+#[derive(Debug, Clone)]
 pub struct ImageSystem {
+    /// The (row, col) of every assembled entry, in assembly order.
+    indices: Vec<Pair<usize, usize>>,
+    pattern: SymbolicSparseColMat<usize>,
+    order: Argsort<usize>,
+    symbolic: SymbolicLlt<usize>,
+    /// (Gᵀ W G) ⊗ I₃ on the pattern.
+    arap: Vec<f64>,
+    /// The positional and pin terms on the pattern.
+    rest: Vec<f64>,
     factor: Llt<usize, f64>,
     /// λ Σₖ α_k ⊗ Mᵀ(p_k − t) + e_pin ⊗ v d.
     base: Mat<f64>,
     kappa: f64,
+}
+
+/// H's entries in assembly order, split into the ARAP and the other terms,
+/// and the target-independent right-hand side.
+struct Assembly {
+    indices: Vec<Pair<usize, usize>>,
+    arap: Vec<f64>,
+    rest: Vec<f64>,
+    base: Mat<f64>,
+}
+
+fn assemble(laplacian: &ArapLaplacian, n: usize, image: &ImageTerm, lambda: f64) -> Assembly {
+    let capacity = 3 * laplacian.entries.len();
+    let mut indices = Vec::with_capacity(capacity);
+    let (mut arap, mut rest) = (Vec::with_capacity(capacity), Vec::with_capacity(capacity));
+    let mut push = |row: usize, col: usize, a: f64, r: f64| {
+        indices.push(Pair::new(row, col));
+        arap.push(a);
+        rest.push(r);
+    };
+    for &(a, c, value) in &laplacian.entries {
+        for r in 0..3 {
+            push(3 * a + r, 3 * c + r, value, 0.0);
+        }
+    }
+    // Positions: λ (α αᵀ) ⊗ (MᵀM) and λ α ⊗ Mᵀ(p − t).
+    let mtm = image.projection.transpose() * image.projection;
+    let mut base = Mat::<f64>::zeros(3 * n, 1);
+    for (row, target) in &image.clicks {
+        let pull = image.projection.transpose() * (target - image.translation);
+        for &(a, alpha_a) in row {
+            let a = a as usize;
+            for r in 0..3 {
+                base[(3 * a + r, 0)] += lambda * alpha_a * pull[r];
+            }
+            for &(c, alpha_c) in row {
+                let c = c as usize;
+                for r in 0..3 {
+                    for s in 0..3 {
+                        push(
+                            3 * a + r,
+                            3 * c + s,
+                            0.0,
+                            lambda * alpha_a * alpha_c * mtm[(r, s)],
+                        );
+                    }
+                }
+            }
+        }
+    }
+    // Pin the depth of one vertex along the viewing ray.
+    let (pin, depth) = (image.pin.0 as usize, image.pin.1);
+    for r in 0..3 {
+        base[(3 * pin + r, 0)] += image.view[r] * depth;
+        for s in 0..3 {
+            push(3 * pin + r, 3 * pin + s, 0.0, image.view[r] * image.view[s]);
+        }
+    }
+    Assembly {
+        indices,
+        arap,
+        rest,
+        base,
+    }
+}
+
+fn singular(e: impl std::fmt::Debug) -> SolveError {
+    SolveError::Singular(format!("{e:?}"))
+}
+
+/// `values` (in assembly order) summed onto the pattern.
+fn on_pattern(
+    pattern: &SymbolicSparseColMat<usize>,
+    order: &Argsort<usize>,
+    values: &[f64],
+) -> Result<Vec<f64>, SolveError> {
+    SparseColMat::new_from_argsort(pattern.clone(), order, values)
+        .map(|m| m.val().to_vec())
+        .map_err(singular)
 }
 
 impl ImageSystem {
@@ -61,56 +154,54 @@ impl ImageSystem {
         kappa: f64,
     ) -> Result<ImageSystem, SolveError> {
         let n = vertices;
-        let mut h: Vec<Triplet<usize, usize, f64>> =
-            Vec::with_capacity(3 * laplacian.entries.len());
-        let mut base = Mat::<f64>::zeros(3 * n, 1);
-        for &(a, c, value) in &laplacian.entries {
-            for r in 0..3 {
-                h.push(Triplet::new(3 * a + r, 3 * c + r, kappa * value));
-            }
-        }
-        // Positions: λ (α αᵀ) ⊗ (MᵀM) and λ α ⊗ Mᵀ(p − t).
-        let mtm = image.projection.transpose() * image.projection;
-        for (row, target) in &image.clicks {
-            let pull = image.projection.transpose() * (target - image.translation);
-            for &(a, alpha_a) in row {
-                let a = a as usize;
-                for r in 0..3 {
-                    base[(3 * a + r, 0)] += lambda * alpha_a * pull[r];
-                }
-                for &(c, alpha_c) in row {
-                    let c = c as usize;
-                    for r in 0..3 {
-                        for s in 0..3 {
-                            let value = lambda * alpha_a * alpha_c * mtm[(r, s)];
-                            h.push(Triplet::new(3 * a + r, 3 * c + s, value));
-                        }
-                    }
-                }
-            }
-        }
-        // Pin the depth of one vertex along the viewing ray.
-        let (pin, depth) = (image.pin.0 as usize, image.pin.1);
-        for r in 0..3 {
-            base[(3 * pin + r, 0)] += image.view[r] * depth;
-            for s in 0..3 {
-                h.push(Triplet::new(
-                    3 * pin + r,
-                    3 * pin + s,
-                    image.view[r] * image.view[s],
-                ));
-            }
-        }
-        let matrix = SparseColMat::<usize, f64>::try_new_from_triplets(3 * n, 3 * n, &h)
-            .map_err(|e| SolveError::Singular(format!("{e:?}")))?;
-        let factor = matrix
-            .sp_cholesky(Side::Lower)
-            .map_err(|e| SolveError::Singular(format!("{e:?}")))?;
+        let assembly = assemble(laplacian, n, image, lambda);
+        let (pattern, order) =
+            SymbolicSparseColMat::try_new_from_indices(3 * n, 3 * n, &assembly.indices)
+                .map_err(singular)?;
+        let arap = on_pattern(&pattern, &order, &assembly.arap)?;
+        let rest = on_pattern(&pattern, &order, &assembly.rest)?;
+        let symbolic = SymbolicLlt::try_new(pattern.as_ref(), Side::Lower).map_err(singular)?;
+        let factor = factorize(&pattern, &symbolic, &arap, &rest, kappa)?;
         Ok(ImageSystem {
+            indices: assembly.indices,
+            pattern,
+            order,
+            symbolic,
+            arap,
+            rest,
             factor,
-            base,
+            base: assembly.base,
             kappa,
         })
+    }
+
+    /// Re-assembles and refactors H for a new camera (or λ, κ) of the same
+    /// mesh, keeping the symbolic factorisation when the clicked vertices and
+    /// the pin are those it was built for.
+    pub fn update(
+        &mut self,
+        laplacian: &ArapLaplacian,
+        image: &ImageTerm,
+        lambda: f64,
+        kappa: f64,
+    ) -> Result<(), SolveError> {
+        let n = self.base.nrows() / 3;
+        let assembly = assemble(laplacian, n, image, lambda);
+        if assembly.indices != self.indices {
+            *self = ImageSystem::new(laplacian, n, image, lambda, kappa)?;
+            return Ok(());
+        }
+        self.arap = on_pattern(&self.pattern, &self.order, &assembly.arap)?;
+        self.rest = on_pattern(&self.pattern, &self.order, &assembly.rest)?;
+        self.base = assembly.base;
+        self.set_kappa(kappa)
+    }
+
+    /// Refactors H for a new ARAP weight `kappa` (same pattern).
+    pub fn set_kappa(&mut self, kappa: f64) -> Result<(), SolveError> {
+        self.factor = factorize(&self.pattern, &self.symbolic, &self.arap, &self.rest, kappa)?;
+        self.kappa = kappa;
+        Ok(())
     }
 
     /// The minimiser U for ARAP targets T_j (one per tet).
@@ -140,4 +231,17 @@ impl ImageSystem {
         }
         Ok(u)
     }
+}
+
+/// The numeric Cholesky factor of κ `arap` + `rest` on `pattern`.
+fn factorize(
+    pattern: &SymbolicSparseColMat<usize>,
+    symbolic: &SymbolicLlt<usize>,
+    arap: &[f64],
+    rest: &[f64],
+    kappa: f64,
+) -> Result<Llt<usize, f64>, SolveError> {
+    let values: Vec<f64> = arap.iter().zip(rest).map(|(a, r)| kappa * a + r).collect();
+    let matrix = SparseColMatRef::new(pattern.as_ref(), &values);
+    Llt::try_new_with_symbolic(symbolic.clone(), matrix, Side::Lower).map_err(singular)
 }

@@ -3,6 +3,7 @@
 //! with normalised volume weights w_j = vol_j / Σ vol.
 
 use super::TetMesh;
+use crate::mat3::Svd3;
 use crate::mesh::Vec3;
 use nalgebra::Matrix3;
 use nalgebra_sparse::{CooMatrix, CsrMatrix};
@@ -90,25 +91,20 @@ impl DeformationGradient {
 /// bound max(‖A‖₂, ‖A⁻¹‖₂) ≤ c (∞ for a singular A; a reflection is not
 /// told apart, check det A for flips).
 pub fn distortion(a: &Matrix3<f64>) -> f64 {
-    let s = a.singular_values();
-    if s.min() > 0.0 {
-        s.max().max(1.0 / s.min())
+    let s = Svd3::new(a).sigma;
+    if s.z > 0.0 {
+        s.x.max(1.0 / s.z)
     } else {
         f64::INFINITY
     }
 }
 
-/// The rotation closest to `a` in the Frobenius norm (polar decomposition with
-/// a sign-fixed SVD, so the result is proper even when det a ≤ 0).
+/// The rotation closest to `a` in the Frobenius norm: U Vᵀ of the signed
+/// SVD, whose U and V are rotations, so the result is proper even when
+/// det a ≤ 0.
 pub fn closest_rotation(a: &Matrix3<f64>) -> Matrix3<f64> {
-    let svd = a.svd(true, true);
-    let (u, v_t) = (svd.u.expect("u requested"), svd.v_t.expect("v_t requested"));
-    let mut fix = Matrix3::identity();
-    if (u * v_t).determinant() < 0.0 {
-        // singular values are sorted in decreasing order: flip the smallest
-        fix[(2, 2)] = -1.0;
-    }
-    u * fix * v_t
+    let svd = Svd3::signed(a);
+    svd.u * svd.v.transpose()
 }
 
 #[cfg(test)]

@@ -8,6 +8,7 @@ pub mod deform;
 pub mod embed;
 pub mod io;
 
+use crate::mat3::Svd3;
 use crate::mesh::bvh::TriangleBvh;
 use crate::mesh::{SurfaceMesh, Vec3};
 use nalgebra::Matrix3;
@@ -36,8 +37,8 @@ impl TetMesh {
     /// Condition number σmax/σmin of D_j (∞ for a flat tet). A regular tet has
     /// condition 2 in this measure.
     pub fn condition(&self, j: usize) -> f64 {
-        let s = self.edge_matrix(j).singular_values();
-        let (max, min) = (s.max(), s.min());
+        let s = Svd3::new(&self.edge_matrix(j)).sigma;
+        let (max, min) = (s.x, s.z);
         if min > 0.0 {
             max / min
         } else {

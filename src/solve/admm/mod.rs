@@ -100,6 +100,9 @@ impl AdmmSettings {
 #[derive(Debug, Default, Clone)]
 pub struct AdmmSolver {
     pub settings: AdmmSettings,
+    /// The caller's accuracy ([`ConvexSolver::relax_to`]), if looser than
+    /// `settings.tolerance`.
+    relaxed: Option<f64>,
     warm: Option<WarmStart>,
 }
 
@@ -107,6 +110,7 @@ impl AdmmSolver {
     pub fn new(settings: AdmmSettings) -> AdmmSolver {
         AdmmSolver {
             settings,
+            relaxed: None,
             warm: None,
         }
     }
@@ -150,6 +154,8 @@ struct WarmStart {
     shape: (usize, usize, usize),
     rho: f64,
     state: State,
+    /// The images' factored systems, refactored for the next cameras.
+    systems: Vec<ImageSystem>,
 }
 
 /// Sums over one (P, Q)-step for the stopping test.
@@ -233,27 +239,41 @@ impl Iteration<'_, '_> {
             .par_chunks_mut(images)
             .zip(bounds.par_iter_mut())
             .enumerate()
-            .map(|(j, (tet, c))| {
+            .map_init(TetScratch::default, |scratch, (j, (tet, c))| {
                 let weight = gradient.weights[j];
                 let rotation = |i: usize| &problem.images[i].rotations[j];
-                let xp: Vec<Matrix3<f64>> = (0..images)
-                    .map(|i| gradients[i][j] + tet[i].dual_p)
-                    .collect();
-                let xq: Vec<Matrix3<f64>> = (0..images)
-                    .map(|i| gradients[i][j] + tet[i].dual_q)
-                    .collect();
-                let spectral: Vec<SpectralPart> = xp.iter().map(SpectralPart::of).collect();
-                let cone: Vec<ConePart> = (0..images)
-                    .map(|i| ConePart::of(&xq[i], rotation(i)))
-                    .collect();
+                // the smallest c this step may choose
+                let floor = match self.rule {
+                    BoundRule::Learned { floor, .. } => floor,
+                    BoundRule::Fixed(_) => *c,
+                };
+                scratch.clear();
+                for (i, split) in tet.iter().enumerate() {
+                    let (xp, xq) = (
+                        gradients[i][j] + split.dual_p,
+                        gradients[i][j] + split.dual_q,
+                    );
+                    scratch.spectral.push(SpectralPart::of(&xp, floor));
+                    scratch
+                        .cone
+                        .push(ConePart::of(&xq, rotation(i), 1.0 / floor));
+                    scratch.xp.push(xp);
+                    scratch.xq.push(xq);
+                }
                 if let BoundRule::Learned { floor, penalty } = self.rule {
-                    *c = optimal_bound(&spectral, &cone, rho * weight, penalty, floor);
+                    *c = optimal_bound(
+                        &scratch.spectral,
+                        &scratch.cone,
+                        rho * weight,
+                        penalty,
+                        floor,
+                    );
                 }
                 let mut sums = Residuals::default();
                 for (i, split) in tet.iter_mut().enumerate() {
                     let a = gradients[i][j];
-                    let p = spectral[i].project(&xp[i], *c);
-                    let q = cone[i].project(&xq[i], rotation(i), 1.0 / *c);
+                    let p = scratch.spectral[i].project(&scratch.xp[i], *c);
+                    let q = scratch.cone[i].project(&scratch.xq[i], rotation(i), 1.0 / *c);
                     split.dual_p += a - p;
                     split.dual_q += a - q;
                     sums = sums
@@ -277,6 +297,25 @@ impl Iteration<'_, '_> {
             state: next,
             sums,
         })
+    }
+}
+
+/// One tet's points to project and their decompositions, over the images;
+/// kept per worker thread so the (P, Q)-step allocates nothing per tet.
+#[derive(Default)]
+struct TetScratch {
+    xp: Vec<Matrix3<f64>>,
+    xq: Vec<Matrix3<f64>>,
+    spectral: Vec<SpectralPart>,
+    cone: Vec<ConePart>,
+}
+
+impl TetScratch {
+    fn clear(&mut self) {
+        self.xp.clear();
+        self.xq.clear();
+        self.spectral.clear();
+        self.cone.clear();
     }
 }
 
@@ -318,23 +357,38 @@ impl ConvexSolver for AdmmSolver {
             },
             Bounds::None => return Err(SolveError::Unsupported("unbounded problems")),
         };
-        let settings = self.settings;
-        let shape = (n, m, images);
-        let (rho, mut state) = match self.warm.take() {
-            Some(warm) if warm.shape == shape => (warm.rho, warm.state),
-            _ => (settings.rho, cold_state(problem)),
+        let settings = AdmmSettings {
+            tolerance: self
+                .relaxed
+                .map_or(self.settings.tolerance, |t| t.max(self.settings.tolerance)),
+            ..self.settings
         };
+        let shape = (n, m, images);
         let laplacian = ArapLaplacian::new(gradient);
-        let factor = |rho: f64| {
-            problem
-                .images
-                .par_iter()
-                .map(|image| ImageSystem::new(&laplacian, n, image, problem.lambda, 1.0 + rho))
-                .collect::<Result<Vec<_>, _>>()
+        let (rho, mut state, systems) = match self.warm.take() {
+            Some(mut warm) if warm.shape == shape => {
+                warm.systems
+                    .par_iter_mut()
+                    .zip(&problem.images)
+                    .try_for_each(|(system, image)| {
+                        system.update(&laplacian, image, problem.lambda, 1.0 + warm.rho)
+                    })?;
+                (warm.rho, warm.state, warm.systems)
+            }
+            _ => {
+                let systems = problem
+                    .images
+                    .par_iter()
+                    .map(|image| {
+                        ImageSystem::new(&laplacian, n, image, problem.lambda, 1.0 + settings.rho)
+                    })
+                    .collect::<Result<Vec<_>, _>>()?;
+                (settings.rho, cold_state(problem), systems)
+            }
         };
         let mut iteration = Iteration {
             problem,
-            systems: factor(rho)?,
+            systems,
             rho,
             rule,
         };
@@ -416,7 +470,11 @@ impl ConvexSolver for AdmmSolver {
                     split.dual_q /= scale;
                 }
                 iteration.rho = rho * scale;
-                iteration.systems = factor(iteration.rho)?;
+                let kappa = 1.0 + iteration.rho;
+                iteration
+                    .systems
+                    .par_iter_mut()
+                    .try_for_each(|system| system.set_kappa(kappa))?;
                 restart = true;
             }
             if restart || settings.memory == 0 {
@@ -460,6 +518,7 @@ impl ConvexSolver for AdmmSolver {
             shape,
             rho: iteration.rho,
             state,
+            systems: iteration.systems,
         });
         Ok(ConvexSolution {
             vertices: step.vertices,
@@ -469,6 +528,10 @@ impl ConvexSolver for AdmmSolver {
             iterations,
             seconds: start.elapsed().as_secs_f64(),
         })
+    }
+
+    fn relax_to(&mut self, accuracy: f64) {
+        self.relaxed = Some(accuracy);
     }
 }
 

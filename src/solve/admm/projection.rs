@@ -16,63 +16,73 @@
 //! ‖Ax‖ ≥ xᵀRᵀAx ≥ 1/c for unit x, every A in K(R, c) has
 //! 1/c ≤ σmin ≤ σmax ≤ c and det A > 0: the bound of the paper, with no flips.
 
-use nalgebra::{Matrix3, Vector3};
+use crate::mat3::{is_positive_definite, Svd3, SymmetricEigen3};
+use nalgebra::Matrix3;
 
-/// The singular value decomposition of one tet's spectral copy.
+/// One tet's spectral copy X: its SVD, or nothing when X lies inside the
+/// ball of the smallest bound it will be projected for (then every
+/// projection leaves it as it is, and most tets of a fit are there).
 #[derive(Debug, Clone, Copy)]
-pub struct SpectralPart {
-    pub sigma: Vector3<f64>,
-    u: Matrix3<f64>,
-    v_t: Matrix3<f64>,
-}
+pub struct SpectralPart(Option<Svd3>);
 
 impl SpectralPart {
-    pub fn of(x: &Matrix3<f64>) -> SpectralPart {
-        let svd = x.svd(true, true);
-        SpectralPart {
-            sigma: svd.singular_values,
-            u: svd.u.expect("u requested"),
-            v_t: svd.v_t.expect("v_t requested"),
-        }
+    /// `floor`: the smallest c that `project` will be called with.
+    pub fn of(x: &Matrix3<f64>, floor: f64) -> SpectralPart {
+        // σmax(X) < c ⟺ c² I − XᵀX ≻ 0
+        let inside =
+            is_positive_definite(&(Matrix3::identity() * (floor * floor) - x.transpose() * x));
+        SpectralPart((!inside).then(|| Svd3::new(x)))
+    }
+
+    /// The singular values that may exceed a bound (none when inside).
+    pub fn singular_values(&self) -> &[f64] {
+        self.0.as_ref().map_or(&[], |svd| svd.sigma.as_slice())
     }
 
     /// The projection of x (the decomposed matrix) onto {σmax ≤ c}.
     pub fn project(&self, x: &Matrix3<f64>, c: f64) -> Matrix3<f64> {
         let mut p = *x;
-        for k in 0..3 {
-            let excess = self.sigma[k] - c;
-            if excess > 0.0 {
-                p -= self.u.column(k) * self.v_t.row(k) * excess;
+        if let Some(svd) = &self.0 {
+            for k in 0..3 {
+                let excess = svd.sigma[k] - c;
+                if excess > 0.0 {
+                    p -= svd.u.column(k) * svd.v.column(k).transpose() * excess;
+                }
             }
         }
         p
     }
 }
 
-/// The eigendecomposition of sym(RᵀX) for one tet's cone copy X.
+/// One tet's cone copy X: the eigendecomposition of sym(RᵀX), or nothing
+/// when sym(RᵀX) ≻ γ I for the largest γ it will be projected for.
 #[derive(Debug, Clone, Copy)]
-pub struct ConePart {
-    pub mu: Vector3<f64>,
-    vectors: Matrix3<f64>,
-}
+pub struct ConePart(Option<SymmetricEigen3>);
 
 impl ConePart {
-    pub fn of(x: &Matrix3<f64>, rotation: &Matrix3<f64>) -> ConePart {
+    /// `ceiling`: the largest γ (= 1/c) that `project` will be called with.
+    pub fn of(x: &Matrix3<f64>, rotation: &Matrix3<f64>, ceiling: f64) -> ConePart {
         let y = rotation.transpose() * x;
-        let eigen = ((y + y.transpose()) * 0.5).symmetric_eigen();
-        ConePart {
-            mu: eigen.eigenvalues,
-            vectors: eigen.eigenvectors,
-        }
+        let inside =
+            is_positive_definite(&((y + y.transpose()) * 0.5 - Matrix3::identity() * ceiling));
+        ConePart((!inside).then(|| SymmetricEigen3::new(&y)))
+    }
+
+    /// The eigenvalues of sym(RᵀX) that may fall below a γ (none when inside).
+    pub fn eigenvalues(&self) -> &[f64] {
+        self.0.as_ref().map_or(&[], |eigen| eigen.values.as_slice())
     }
 
     /// The projection of x onto {sym(RᵀA) ⪰ γ I}.
     pub fn project(&self, x: &Matrix3<f64>, rotation: &Matrix3<f64>, gamma: f64) -> Matrix3<f64> {
+        let Some(eigen) = &self.0 else {
+            return *x;
+        };
         let mut raise = Matrix3::zeros();
         for k in 0..3 {
-            let deficit = gamma - self.mu[k];
+            let deficit = gamma - eigen.values[k];
             if deficit > 0.0 {
-                let v = self.vectors.column(k);
+                let v = eigen.vectors.column(k);
                 raise += v * v.transpose() * deficit;
             }
         }
@@ -98,7 +108,7 @@ pub fn optimal_bound(
     let slope = |c: f64| {
         let (mut d, mut dd) = (penalty, 0.0);
         for part in spectral {
-            for &s in part.sigma.iter() {
+            for &s in part.singular_values() {
                 if s > c {
                     d -= weight * (s - c);
                     dd += weight;
@@ -107,7 +117,7 @@ pub fn optimal_bound(
         }
         let g = 1.0 / c;
         for part in cone {
-            for &mu in part.mu.iter() {
+            for &mu in part.eigenvalues() {
                 if mu < g {
                     // d/dc (g − μ)² / 2 = −(g − μ) g²
                     d -= weight * (g - mu) * g * g;
@@ -152,9 +162,8 @@ pub fn optimal_bound(
 /// max(σmax(A), 1 / λmin(sym(RᵀA))): the smallest c with A ∈ K(R, c)
 /// (∞ when sym(RᵀA) is not positive definite).
 pub fn cone_distortion(a: &Matrix3<f64>, rotation: &Matrix3<f64>) -> f64 {
-    let sigma_max = a.singular_values().max();
-    let y = rotation.transpose() * a;
-    let mu_min = ((y + y.transpose()) * 0.5).symmetric_eigenvalues().min();
+    let sigma_max = Svd3::new(a).sigma.x;
+    let mu_min = SymmetricEigen3::new(&(rotation.transpose() * a)).values.z;
     if mu_min > 0.0 {
         sigma_max.max(1.0 / mu_min)
     } else {
@@ -165,12 +174,17 @@ pub fn cone_distortion(a: &Matrix3<f64>, rotation: &Matrix3<f64>) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Rotation3;
+    use nalgebra::{Rotation3, Vector3};
     use rand::rngs::ChaCha8Rng;
     use rand::{RngExt, SeedableRng};
 
     fn random_matrix(rng: &mut ChaCha8Rng, scale: f64) -> Matrix3<f64> {
         Matrix3::from_fn(|_, _| rng.random_range(-scale..scale))
+    }
+
+    fn cone_eigenvalue_min(a: &Matrix3<f64>, r: &Matrix3<f64>) -> f64 {
+        let y = r.transpose() * a;
+        ((y + y.transpose()) * 0.5).symmetric_eigenvalues().min()
     }
 
     fn in_set(a: &Matrix3<f64>, r: &Matrix3<f64>, c: f64, tol: f64) -> bool {
@@ -184,12 +198,16 @@ mod tests {
         for _ in 0..200 {
             let x = r + random_matrix(&mut rng, 0.8);
             let c = rng.random_range(1.0..2.0);
-            let p = SpectralPart::of(&x).project(&x, c);
-            assert!(p.singular_values().max() <= c * (1.0 + 1e-12));
-            assert!((SpectralPart::of(&p).project(&p, c) - p).norm() < 1e-12);
-            let q = ConePart::of(&x, &r).project(&x, &r, 1.0 / c);
-            assert!(ConePart::of(&q, &r).mu.min() >= 1.0 / c - 1e-12);
-            assert!((ConePart::of(&q, &r).project(&q, &r, 1.0 / c) - q).norm() < 1e-12);
+            // projected for c from a floor below it, and from c itself
+            for floor in [1.0, c] {
+                let p = SpectralPart::of(&x, floor).project(&x, c);
+                assert!(p.singular_values().max() <= c * (1.0 + 1e-12));
+                assert!((SpectralPart::of(&p, floor).project(&p, c) - p).norm() < 1e-12);
+                let q = ConePart::of(&x, &r, 1.0 / floor).project(&x, &r, 1.0 / c);
+                assert!(cone_eigenvalue_min(&q, &r) >= 1.0 / c - 1e-12);
+                let again = ConePart::of(&q, &r, 1.0 / floor).project(&q, &r, 1.0 / c);
+                assert!((again - q).norm() < 1e-12);
+            }
         }
     }
 
@@ -201,15 +219,15 @@ mod tests {
         let c = 1.3;
         for _ in 0..50 {
             let x = r * 1.6 + random_matrix(&mut rng, 1.0);
-            let p = SpectralPart::of(&x).project(&x, c);
-            let q = ConePart::of(&x, &r).project(&x, &r, 1.0 / c);
+            let p = SpectralPart::of(&x, c).project(&x, c);
+            let q = ConePart::of(&x, &r, 1.0 / c).project(&x, &r, 1.0 / c);
             for _ in 0..200 {
                 let y = p + random_matrix(&mut rng, 0.3);
                 if y.singular_values().max() <= c {
                     assert!((x - p).norm() <= (x - y).norm() + 1e-12);
                 }
                 let z = q + random_matrix(&mut rng, 0.3);
-                if ConePart::of(&z, &r).mu.min() >= 1.0 / c {
+                if cone_eigenvalue_min(&z, &r) >= 1.0 / c {
                     assert!((x - q).norm() <= (x - z).norm() + 1e-12);
                 }
             }
@@ -243,9 +261,13 @@ mod tests {
             let xs: Vec<Matrix3<f64>> = (0..images)
                 .map(|_| r * (1.0 + rng.random_range(-0.6..0.6)) + random_matrix(&mut rng, 0.4))
                 .collect();
-            let spectral: Vec<SpectralPart> = xs.iter().map(SpectralPart::of).collect();
-            let cone: Vec<ConePart> = xs.iter().map(|x| ConePart::of(x, &r)).collect();
             let (weight, penalty, lower) = (rng.random_range(0.1..10.0), 0.3, 1.01);
+            let spectral: Vec<SpectralPart> =
+                xs.iter().map(|x| SpectralPart::of(x, lower)).collect();
+            let cone: Vec<ConePart> = xs
+                .iter()
+                .map(|x| ConePart::of(x, &r, 1.0 / lower))
+                .collect();
             let objective = |c: f64| {
                 let mut f = penalty * c;
                 for (x, (sp, co)) in xs.iter().zip(spectral.iter().zip(&cone)) {
@@ -270,8 +292,8 @@ mod tests {
     #[test]
     fn a_large_penalty_keeps_the_bound_at_its_floor() {
         let x = Matrix3::identity() * 1.5;
-        let spectral = [SpectralPart::of(&x)];
-        let cone = [ConePart::of(&x, &Matrix3::identity())];
+        let spectral = [SpectralPart::of(&x, 1.01)];
+        let cone = [ConePart::of(&x, &Matrix3::identity(), 1.0 / 1.01)];
         assert_eq!(optimal_bound(&spectral, &cone, 1.0, 100.0, 1.01), 1.01);
         // and a tiny one lets it reach the stretch
         let c = optimal_bound(&spectral, &cone, 1.0, 1e-9, 1.01);
