@@ -20,6 +20,7 @@ tags:
   - name: jobs
   - name: priors
   - name: operations
+  - name: ui
 
 paths:
   /healthz:
@@ -67,6 +68,30 @@ paths:
           content:
             application/yaml:
               schema: { type: string }
+  /:
+    get:
+      tags: [ui]
+      summary: The web annotator and viewer (index.html).
+      security: []
+      responses:
+        "200":
+          description: The page.
+          content:
+            text/html: { schema: { type: string } }
+  /ui/{file}:
+    get:
+      tags: [ui]
+      summary: A static file of the web annotator (ES modules and CSS, compiled into the binary).
+      security: []
+      parameters:
+        - { name: file, in: path, required: true, schema: { type: string } }
+      responses:
+        "200":
+          description: The file.
+          content:
+            text/javascript: { schema: { type: string } }
+            text/css: { schema: { type: string } }
+        "404": { $ref: "#/components/responses/Error" }
 
   /v1/templates:
     get:
@@ -252,6 +277,46 @@ paths:
           content:
             application/json:
               schema: { $ref: "#/components/schemas/AnnotationSetFull" }
+        "401": { $ref: "#/components/responses/Error" }
+        "404": { $ref: "#/components/responses/Error" }
+  /v1/templates/{id}/annotations/{set_id}/photos/{image_id}:
+    parameters:
+      - $ref: "#/components/parameters/id"
+      - { name: set_id, in: path, required: true, schema: { type: integer } }
+      - { name: image_id, in: path, required: true, description: An image id of the set's annotations., schema: { type: string } }
+    post:
+      tags: [annotations]
+      summary: Store (or replace) the photo of one image of the set.
+      requestBody:
+        required: true
+        content:
+          image/png: { schema: { type: string, format: binary } }
+          image/jpeg: { schema: { type: string, format: binary } }
+          image/webp: { schema: { type: string, format: binary } }
+      responses:
+        "201":
+          description: The stored photo.
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/Photo" }
+        "400": { $ref: "#/components/responses/Error" }
+        "401": { $ref: "#/components/responses/Error" }
+        "403": { $ref: "#/components/responses/Error" }
+        "404": { $ref: "#/components/responses/Error" }
+        "413": { $ref: "#/components/responses/Error" }
+        "415": { $ref: "#/components/responses/Error" }
+        "422": { $ref: "#/components/responses/Error" }
+    get:
+      tags: [annotations]
+      summary: The stored photo of one image (its Content-Type as uploaded).
+      responses:
+        "200":
+          description: The photo.
+          content:
+            image/png: { schema: { type: string, format: binary } }
+            image/jpeg: { schema: { type: string, format: binary } }
+            image/webp: { schema: { type: string, format: binary } }
+        "400": { $ref: "#/components/responses/Error" }
         "401": { $ref: "#/components/responses/Error" }
         "404": { $ref: "#/components/responses/Error" }
 
@@ -534,7 +599,7 @@ components:
         template_in_use, prior_in_use, prior_exists, job_finished,
         job_not_succeeded; 413 payload_too_large; 415 unsupported_media_type;
         422 invalid_body, invalid_mesh, invalid_format, invalid_field,
-        missing_mesh, invalid_annotations, annotation_set_mismatch,
+        missing_mesh, invalid_annotations, invalid_photo, annotation_set_mismatch,
         invalid_image_ids, invalid_mode, invalid_solver, solver_unavailable,
         invalid_params, missing_prior, unexpected_prior, prior_mismatch,
         not_a_proposed_job; 500 internal; 503 timeout, not_ready.
@@ -644,7 +709,7 @@ components:
     AnnotationSetFull:
       type: object
       additionalProperties: false
-      required: [id, template_id, name, images, clicks, annotations, created_at]
+      required: [id, template_id, name, images, clicks, annotations, photos, created_at]
       properties:
         id: { type: integer }
         template_id: { type: integer }
@@ -652,7 +717,17 @@ components:
         images: { type: integer }
         clicks: { type: integer }
         annotations: { $ref: "#/components/schemas/Annotations" }
+        photos: { type: array, items: { type: string }, description: The image ids with a stored photo. }
         created_at: { $ref: "#/components/schemas/Timestamp" }
+    Photo:
+      type: object
+      additionalProperties: false
+      required: [image_id, content_type, bytes, sha256]
+      properties:
+        image_id: { type: string }
+        content_type: { type: string, enum: [image/png, image/jpeg, image/webp] }
+        bytes: { type: integer }
+        sha256: { type: string, pattern: "^[0-9a-f]{64}$" }
     AnnotationSetPage:
       type: object
       required: [items, next_after]

@@ -1,7 +1,9 @@
 //! Files under the data directory: uploaded meshes and their prepared tet
-//! meshes (`templates/<id>/`), fit results (`jobs/<id>/attempt-<n>/`) and
-//! priors (`priors/<sha256>.json`). Every file is written atomically
-//! (temporary file, fsync, rename); SQLite keeps the paths and checksums.
+//! meshes (`templates/<id>/`) with the photos of their annotated images
+//! (`templates/<id>/photos/<set>-<sha256>.<ext>`), fit results
+//! (`jobs/<id>/attempt-<n>/`) and priors (`priors/<sha256>.json`). Every file
+//! is written atomically (temporary file, fsync, rename); SQLite keeps the
+//! paths and checksums.
 //!
 //! Prepared templates are cached in memory; after a restart they are
 //! prepared again from the stored mesh with the stored parameters, which
@@ -176,6 +178,28 @@ impl Store {
             write_atomic(&path, bytes)?;
         }
         Ok((relative, sha))
+    }
+
+    /// Stores the photo of an image of annotation set `set_id` in the
+    /// template's directory; returns (relative path, sha256).
+    pub fn put_photo(
+        &self,
+        t: &TemplateRow,
+        set_id: i64,
+        bytes: &[u8],
+        extension: &str,
+    ) -> std::io::Result<(String, String)> {
+        let sha = sha256_hex(bytes);
+        let dir = format!("{}/photos", t.dir);
+        std::fs::create_dir_all(self.root.join(&dir))?;
+        let relative = format!("{dir}/{set_id}-{sha}.{extension}");
+        write_atomic(&self.root.join(&relative), bytes)?;
+        Ok((relative, sha))
+    }
+
+    /// Removes a stored file (best effort: a leftover only costs space).
+    pub fn remove_file(&self, relative: &str) {
+        let _ = std::fs::remove_file(self.root.join(relative));
     }
 
     /// Reads a stored file, checking its checksum.

@@ -1149,6 +1149,86 @@ async fn probes_cors_compression_and_the_spec_are_served() {
     server.stop().await;
 }
 
+/// The web UI: index.html at `/`, its modules and styles under `/ui/`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_web_ui_is_served_with_its_content_types() {
+    let mut server = TestServer::start(|_| {}).await;
+    let api = server.api.clone();
+    let index = api.get("/").await;
+    assert_eq!(index.header("content-type"), Some("text/html; charset=utf-8"));
+    assert!(String::from_utf8_lossy(&index.body).contains("ui/main.js"));
+    let main = api.get("/ui/main.js").await;
+    assert_eq!(
+        (main.status, main.header("content-type")),
+        (200, Some("text/javascript; charset=utf-8"))
+    );
+    let css = api.get("/ui/style.css").await;
+    assert_eq!(css.header("content-type"), Some("text/css; charset=utf-8"));
+    assert_eq!(code(&api.get("/ui/missing.js").await), (404, "not_found".into()));
+    server.stop().await;
+}
+
+/// Photos of a set's images: stored, served with their type, replaced,
+/// listed with the set, refused when not a photo of one of its images, and
+/// deleted with the template.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn photos_of_annotated_images_are_stored_and_served() {
+    let mut server = TestServer::start(|_| {}).await;
+    let api = server.api.clone();
+    let tid = api.upload_template("photos", TARGET_TETS).await["id"]
+        .as_i64()
+        .unwrap();
+    let set = api.annotate(tid, &[0]).await;
+    let photo = |image: &str| format!("/v1/templates/{tid}/annotations/{set}/photos/{image}");
+    let put = |path: String, content_type: &'static str, body: &[u8]| {
+        let api = api.clone();
+        let body = body.to_vec();
+        async move {
+            api.send(Method::POST, &path, &[("content-type", content_type)], body)
+                .await
+        }
+    };
+    let png = b"\x89PNG\r\n\x1a\nfirst".to_vec();
+    let r = put(photo("img-000"), "image/png", &png).await;
+    assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(r.json()["sha256"], sha256_hex(&png));
+    let got = api.get(&photo("img-000")).await;
+    assert_eq!((got.status, got.header("content-type")), (200, Some("image/png")));
+    assert_eq!(got.body, png);
+    let full = api
+        .get(&format!("/v1/templates/{tid}/annotations/{set}"))
+        .await
+        .json();
+    assert_eq!(full["photos"], json!(["img-000"]));
+    let jpeg = b"\xff\xd8\xff\xe0second".to_vec();
+    assert_eq!(put(photo("img-000"), "image/jpeg", &jpeg).await.status, 201);
+    let got = api.get(&photo("img-000")).await;
+    assert_eq!(got.header("content-type"), Some("image/jpeg"));
+    assert_eq!(got.body, jpeg);
+    let stored = std::fs::read_dir(server.dir.path().join(format!("data/templates/{tid}/photos")))
+        .unwrap()
+        .count();
+    assert_eq!(stored, 1, "the replaced photo's file is removed");
+
+    assert_eq!(code(&put(photo("img-009"), "image/png", &png).await), (404, "not_found".into()));
+    assert_eq!(
+        code(&put(photo("img-000"), "text/plain", b"hello").await),
+        (415, "unsupported_media_type".into())
+    );
+    assert_eq!(
+        code(&put(photo("img-000"), "image/png", &jpeg).await),
+        (422, "invalid_photo".into())
+    );
+    assert_eq!(code(&api.get(&photo("img-009")).await), (404, "not_found".into()));
+    let other = format!("/v1/templates/{tid}/annotations/{}/photos/img-000", set + 1);
+    assert_eq!(code(&api.get(&other).await), (404, "not_found".into()));
+    assert_eq!(api.get(&photo("img-000")).await.body, jpeg, "refused uploads change nothing");
+
+    assert_eq!(api.delete(&format!("/v1/templates/{tid}")).await.status, 204);
+    assert_eq!(api.get(&photo("img-000")).await.status, 404);
+    server.stop().await;
+}
+
 #[test]
 fn serve_refuses_a_public_address_without_tokens() {
     let out = Command::new(env!("CARGO_BIN_EXE_fauna"))

@@ -1,13 +1,14 @@
 //! `/v1/templates/{id}/annotations`: annotated images (the annotations.json
-//! format), validated against the template.
+//! format), validated against the template, and the photos of those images.
 
 use super::templates::find;
-use super::{blocking, page, AppStateRef, Json, Page, Path, Query};
+use super::{blocking, file_response, page, AppStateRef, Json, Page, Path, Query};
 use crate::annotations::{Annotations, VERSION};
 use crate::service::db::rfc3339;
-use crate::service::db::rows::{self, AnnotationSetRow};
+use crate::service::db::rows::{self, AnnotationSetRow, PhotoRow};
 use crate::service::error::{ApiError, ApiResult};
-use axum::http::{header, StatusCode};
+use axum::body::Bytes;
+use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
 use serde_json::{json, Value};
@@ -112,12 +113,118 @@ pub async fn list(
     )))
 }
 
+async fn find_set(
+    state: &AppStateRef,
+    template_id: i64,
+    id: i64,
+) -> ApiResult<AnnotationSetRow> {
+    match rows::annotation_set(&state.db, id).await? {
+        Some(s) if s.template_id == template_id => Ok(s),
+        _ => Err(ApiError::not_found("annotation set", id)),
+    }
+}
+
 pub async fn show(
     state: AppStateRef,
     Path((template_id, id)): Path<(i64, i64)>,
 ) -> ApiResult<axum::Json<Value>> {
-    match rows::annotation_set(&state.db, id).await? {
-        Some(s) if s.template_id == template_id => Ok(axum::Json(set_json(&s, true))),
-        _ => Err(ApiError::not_found("annotation set", id)),
+    let set = find_set(&state, template_id, id).await?;
+    let mut v = set_json(&set, true);
+    v["photos"] = rows::photo_ids(&state.db, id).await?.into();
+    Ok(axum::Json(v))
+}
+
+/// The photo formats browsers show: (Content-Type, file extension, magic bytes).
+const PHOTO_FORMATS: [(&str, &str, &[u8]); 3] = [
+    ("image/png", "png", b"\x89PNG\r\n\x1a\n"),
+    ("image/jpeg", "jpg", b"\xff\xd8\xff"),
+    ("image/webp", "webp", b"RIFF"),
+];
+
+pub async fn put_photo(
+    state: AppStateRef,
+    Path((template_id, id, image_id)): Path<(i64, i64, String)>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> ApiResult<Response> {
+    let template = find(&state, template_id).await?;
+    let set = find_set(&state, template_id, id).await?;
+    let annotations: Annotations =
+        serde_json::from_str(&set.annotations).map_err(ApiError::internal)?;
+    if !annotations.images.iter().any(|i| i.id == image_id) {
+        return Err(ApiError::new(
+            StatusCode::NOT_FOUND,
+            "not_found",
+            format!("annotation set {id} has no image {image_id:?}"),
+        ));
     }
+    let content_type = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    let essence = content_type.split(';').next().unwrap_or("").trim();
+    let (content_type, extension, magic) = PHOTO_FORMATS
+        .into_iter()
+        .find(|(t, _, _)| t.eq_ignore_ascii_case(essence))
+        .ok_or_else(|| {
+            ApiError::unsupported_media_type(format!(
+                "Content-Type {essence:?} is not a photo: use image/png, image/jpeg or image/webp"
+            ))
+        })?;
+    if !body.starts_with(magic) {
+        return Err(ApiError::invalid(
+            "invalid_photo",
+            format!("the body is not a {content_type} file"),
+        ));
+    }
+    let st = state.0.clone();
+    let bytes = body.clone();
+    let (file, sha256) = blocking(move || st.store.put_photo(&template, id, &bytes, extension))
+        .await??;
+    let row = PhotoRow {
+        annotation_set_id: id,
+        image_id,
+        content_type: content_type.into(),
+        file,
+        bytes: body.len() as i64,
+        sha256,
+    };
+    let mut tx = state.db.write().await?;
+    let replaced = rows::put_photo(&mut tx, &row).await?;
+    tx.commit().await?;
+    if let Some(old) = replaced {
+        state.store.remove_file(&old);
+    }
+    Ok((
+        StatusCode::CREATED,
+        axum::Json(json!({
+            "image_id": row.image_id,
+            "content_type": row.content_type,
+            "bytes": row.bytes,
+            "sha256": row.sha256,
+        })),
+    )
+        .into_response())
+}
+
+pub async fn photo(
+    state: AppStateRef,
+    Path((template_id, id, image_id)): Path<(i64, i64, String)>,
+) -> ApiResult<Response> {
+    find_set(&state, template_id, id).await?;
+    let row = rows::photo(&state.db, id, &image_id).await?.ok_or_else(|| {
+        ApiError::new(
+            StatusCode::NOT_FOUND,
+            "not_found",
+            format!("no photo of image {image_id:?} in annotation set {id}"),
+        )
+    })?;
+    let st = state.0.clone();
+    let bytes = blocking(move || st.store.read_checked(&row.file, &row.sha256)).await??;
+    let content_type = PHOTO_FORMATS
+        .into_iter()
+        .map(|(t, _, _)| t)
+        .find(|t| *t == row.content_type)
+        .unwrap_or("application/octet-stream");
+    Ok(file_response(bytes, content_type))
 }

@@ -8,6 +8,7 @@ mod health;
 mod jobs;
 mod priors;
 mod templates;
+mod ui;
 
 use super::auth::Access;
 use super::error::{ApiError, ApiResult};
@@ -88,6 +89,16 @@ fn routes(
             "/v1/templates/{id}/annotations/{set_id}",
             annotations::show,
         )
+        .add(
+            "post",
+            "/v1/templates/{id}/annotations/{set_id}/photos/{image_id}",
+            annotations::put_photo.layer(DefaultBodyLimit::max(upload_limit)),
+        )
+        .add(
+            "get",
+            "/v1/templates/{id}/annotations/{set_id}/photos/{image_id}",
+            annotations::photo,
+        )
         .add("get", "/v1/jobs", jobs::list)
         .add("post", "/v1/jobs", jobs::create)
         .add("get", "/v1/jobs/{id}", jobs::show)
@@ -105,7 +116,9 @@ fn routes(
         .add("get", "/healthz", health::healthz)
         .add("get", "/readyz", health::readyz)
         .add("get", "/metrics", health::metrics)
-        .add("get", "/openapi.yaml", health::openapi);
+        .add("get", "/openapi.yaml", health::openapi)
+        .add("get", "/", ui::index)
+        .add("get", "/ui/{file}", ui::asset);
     let list = [&requests.list, &streams.list, &open.list]
         .into_iter()
         .flatten()

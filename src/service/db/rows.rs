@@ -150,6 +150,8 @@ pub async fn delete_template(
     }
     for statement in [
         "DELETE FROM jobs WHERE template_id = ?",
+        "DELETE FROM photos WHERE annotation_set_id IN \
+         (SELECT id FROM annotation_sets WHERE template_id = ?)",
         "DELETE FROM annotation_sets WHERE template_id = ?",
         "DELETE FROM templates WHERE id = ?",
     ] {
@@ -231,6 +233,73 @@ pub async fn annotation_sets(
     .iter()
     .map(AnnotationSetRow::from_row)
     .collect())
+}
+
+/// The stored photo of one image of an annotation set.
+#[derive(Debug, Clone)]
+pub struct PhotoRow {
+    pub annotation_set_id: i64,
+    pub image_id: String,
+    pub content_type: String,
+    pub file: String,
+    pub bytes: i64,
+    pub sha256: String,
+}
+
+/// Stores (or replaces) a photo; returns the file of the photo it replaced.
+pub async fn put_photo(tx: &mut Tx, p: &PhotoRow) -> Result<Option<String>, sqlx::Error> {
+    let replaced: Option<String> = sqlx::query_scalar(
+        "SELECT file FROM photos WHERE annotation_set_id = ? AND image_id = ?",
+    )
+    .bind(p.annotation_set_id)
+    .bind(&p.image_id)
+    .fetch_optional(&mut **tx)
+    .await?;
+    sqlx::query(
+        "INSERT OR REPLACE INTO photos
+         (annotation_set_id, image_id, content_type, file, bytes, sha256, created_at)
+         VALUES (?, ?, ?, ?, ?, ?, ?)",
+    )
+    .bind(p.annotation_set_id)
+    .bind(&p.image_id)
+    .bind(&p.content_type)
+    .bind(&p.file)
+    .bind(p.bytes)
+    .bind(&p.sha256)
+    .bind(now_ms())
+    .execute(&mut **tx)
+    .await?;
+    Ok(replaced.filter(|f| *f != p.file))
+}
+
+pub async fn photo(
+    db: &Db,
+    set_id: i64,
+    image_id: &str,
+) -> Result<Option<PhotoRow>, sqlx::Error> {
+    Ok(
+        sqlx::query("SELECT * FROM photos WHERE annotation_set_id = ? AND image_id = ?")
+            .bind(set_id)
+            .bind(image_id)
+            .fetch_optional(db.reader())
+            .await?
+            .map(|r| PhotoRow {
+                annotation_set_id: r.get("annotation_set_id"),
+                image_id: r.get("image_id"),
+                content_type: r.get("content_type"),
+                file: r.get("file"),
+                bytes: r.get("bytes"),
+                sha256: r.get("sha256"),
+            }),
+    )
+}
+
+/// The image ids of a set that have a stored photo.
+pub async fn photo_ids(db: &Db, set_id: i64) -> Result<Vec<String>, sqlx::Error> {
+    sqlx::query_scalar("SELECT image_id FROM photos WHERE annotation_set_id = ? ORDER BY image_id")
+        .bind(set_id)
+        .fetch_all(db.reader())
+        .await
 }
 
 #[derive(Debug, Clone)]

@@ -1,0 +1,49 @@
+// Small DOM helpers shared by the views.
+
+/** `h('div', {class: 'x', onclick}, child, ...)`: an element. */
+export function h(tag, attrs = {}, ...children) {
+  const el = document.createElement(tag);
+  for (const [key, value] of Object.entries(attrs)) {
+    if (value === undefined || value === null || value === false) continue;
+    if (key.startsWith('on')) el.addEventListener(key.slice(2), value);
+    else if (key === 'dataset') Object.assign(el.dataset, value);
+    else if (key in el && typeof value !== 'string') el[key] = value;
+    else el.setAttribute(key, value === true ? '' : value);
+  }
+  el.append(...children.flat().filter((c) => c !== null && c !== undefined && c !== false));
+  return el;
+}
+
+/** A message in the corner; errors stay until clicked. */
+export function toast(message, kind = 'info') {
+  const el = h('div', { class: `toast ${kind}`, onclick: () => el.remove() }, String(message));
+  document.getElementById('toasts').append(el);
+  if (kind !== 'error') setTimeout(() => el.remove(), 4000);
+}
+
+/** Runs `work`, showing its error as a toast. */
+export async function guard(work) {
+  try {
+    return await work();
+  } catch (e) {
+    toast(e.message || e, 'error');
+    return undefined;
+  }
+}
+
+export const fmt = (x, digits = 3) =>
+  typeof x !== 'number' ? String(x) : Math.abs(x) >= 1e4 || (x !== 0 && Math.abs(x) < 1e-3)
+    ? x.toExponential(digits - 1) : Number(x.toPrecision(digits)).toString();
+
+/** The query parameters of the page's hash (`#/view?a=1`). */
+export function hashParams() {
+  const query = location.hash.split('?')[1] || '';
+  return Object.fromEntries(new URLSearchParams(query));
+}
+
+/** `<select>` options from `[value, label]` pairs. */
+export function options(select, pairs, selected) {
+  select.replaceChildren(
+    ...pairs.map(([value, label]) => h('option', { value: String(value), selected: String(value) === String(selected) }, label)),
+  );
+}

@@ -1,0 +1,151 @@
+// Jobs: start a fit (mode, solver, prior, the main parameters with their
+// defaults), watch it live over SSE (η step, iterations, energy terms and max
+// distortion per step), cancel it.
+
+import { all, followEvents, get, post } from './api.js';
+import { lineChart } from './chart.js';
+import { fmt, guard, h, hashParams, options, toast } from './dom.js';
+
+/** The fit parameters of openapi.yaml's ParamsInput, with `fauna fit`'s defaults. */
+const PARAMS = [
+  ['steps', 10, 'η steps'], ['max_iter', 10, 'iterations per step'], ['eps', 0.01, 'ε'],
+  ['lambda', 10, 'λ'], ['eta_max', 0.5, 'η max'], ['eta_min', 0.05, 'η min'],
+  ['tolerance', 0.001, 'tolerance'], ['uniform_max', 2, 'uniform bound'],
+];
+const FINAL = ['succeeded', 'failed', 'cancelled'];
+
+/** A number of a progress record, or a dash when the mode has none (η, bound of unbounded fits). */
+const optional = (x) => (x === undefined || x === null ? '—' : fmt(x));
+
+export async function mount(root) {
+  const params = hashParams();
+  const templateSelect = h('select', { id: 'job-template' });
+  const setSelect = h('select', { id: 'job-set' });
+  const mode = h('select', { id: 'job-mode' });
+  options(mode, ['proposed', 'unbounded', 'uniform', 'prior'].map((m) => [m, m]), 'proposed');
+  const solver = h('select', { id: 'job-solver' });
+  options(solver, [['', 'server default (admm)'], ['admm', 'admm'], ['sdp', 'sdp']], '');
+  const prior = h('select', { id: 'job-prior' });
+  const inputs = Object.fromEntries(PARAMS.map(([name, value]) => [name, h('input', { id: `param-${name}`, type: 'number', step: 'any', value: String(value), style: 'width:80px' })]));
+  const squarePixels = h('input', { type: 'checkbox', id: 'param-square_pixels' });
+  const startButton = h('button', { class: 'primary', id: 'start-job' }, 'Start job');
+  const jobRows = h('tbody');
+  const detail = h('div', { id: 'job-detail' }, h('p', { class: 'muted' }, 'Select a job.'));
+  root.append(h('div', { class: 'columns' },
+    h('div', { class: 'side' },
+      h('h2', {}, 'Jobs'),
+      h('div', { class: 'panel' },
+        h('label', {}, 'Template', templateSelect), h('label', {}, 'Annotation set', setSelect),
+        h('label', {}, 'Mode', mode), h('label', {}, 'Solver', solver), h('label', {}, 'Prior', prior),
+        h('h3', {}, 'Parameters'),
+        ...PARAMS.map(([name, , label]) => h('label', { title: name }, label, inputs[name])),
+        h('label', {}, squarePixels, 'square pixels'),
+        h('p', {}, startButton)),
+      h('table', { id: 'job-list' }, jobRows)),
+    detail));
+
+  async function loadSets() {
+    const tid = templateSelect.value;
+    if (!tid) return;
+    const sets = await all(`/v1/templates/${tid}/annotations`);
+    options(setSelect, sets.map((s) => [s.id, `#${s.id} ${s.name ?? ''} (${s.images} images, ${s.clicks} clicks)`]), params.set || sets[sets.length - 1]?.id);
+    const priors = (await all('/v1/priors')).filter((p) => String(p.template_id) === tid);
+    options(prior, [['', '—'], ...priors.map((p) => [p.id, `${p.species}/${p.name}`])], '');
+  }
+  templateSelect.addEventListener('change', () => guard(loadSets));
+
+  startButton.addEventListener('click', () => guard(async () => {
+    const body = { template_id: Number(templateSelect.value), annotation_set_id: Number(setSelect.value), mode: mode.value };
+    if (solver.value) body.solver = solver.value;
+    if (mode.value === 'prior') body.prior_id = Number(prior.value);
+    const changed = {};
+    for (const [name, value] of PARAMS) {
+      const v = Number(inputs[name].value);
+      if (v !== value) changed[name] = v;
+    }
+    if (squarePixels.checked) changed.square_pixels = true;
+    if (Object.keys(changed).length) body.params = changed;
+    const job = await post('/v1/jobs', body);
+    toast(`Queued job ${job.id}`);
+    location.hash = `#/jobs?job=${job.id}`;
+    await listJobs();
+  }));
+
+  async function listJobs() {
+    const jobs = (await all('/v1/jobs')).reverse();
+    jobRows.replaceChildren(...jobs.map((j) => h('tr', {
+      class: `clickable${String(j.id) === hashParams().job ? ' selected' : ''}`,
+      onclick: () => { location.hash = `#/jobs?job=${j.id}`; },
+    }, h('td', {}, `#${j.id}`), h('td', {}, j.mode), h('td', { class: `status-${j.status}` }, j.status), h('td', {}, `${j.progress.steps_done}/${j.progress.steps_total}`))));
+  }
+
+  let following = null;
+  async function showJob(id) {
+    following?.abort();
+    following = new AbortController();
+    const signal = following.signal;
+    let job = await get(`/v1/jobs/${id}`);
+    let records = [];
+    let attempt = job.attempt;
+    const status = h('span', { id: 'job-status' });
+    const bar = h('progress', { id: 'job-progress', max: '1', value: '0' });
+    const step = h('div', { class: 'caption', id: 'job-step' });
+    const energy = h('canvas', { id: 'chart-energy' });
+    const distortion = h('canvas', { id: 'chart-distortion' });
+    const table = h('tbody');
+    const cancel = h('button', { class: 'danger', id: 'cancel-job', onclick: () => guard(async () => { job = await post(`/v1/jobs/${id}/cancel`, {}); update(); }) }, 'Cancel');
+    const results = h('a', { href: `#/results?job=${id}`, id: 'job-results' }, h('button', { class: 'primary' }, 'Results'));
+    const error = h('div', { class: 'error' });
+    detail.replaceChildren(h('div', { class: 'panel' },
+      h('h2', {}, `Job #${id} `, status),
+      h('div', { class: 'caption' }, `template #${job.template_id}, set #${job.annotation_set_id}, mode ${job.mode}, solver ${job.solver}${job.prior_id ? `, prior #${job.prior_id}` : ''}`),
+      bar, step, error, h('p', {}, cancel, ' ', results)),
+    h('div', { class: 'charts' }, energy, distortion),
+    h('table', {}, h('thead', {}, h('tr', {}, ...['step', 'η', 'iterations', 'stop', 'energy', 'reproj. px', 'max distortion', 'bound', 'flipped', 's̄'].map((t) => h('th', {}, t)))), table));
+
+    function update() {
+      status.textContent = job.status;
+      status.className = `status-${job.status}`;
+      detail.dataset.status = job.status;
+      const total = job.progress.steps_total || job.params.steps;
+      bar.max = String(total);
+      bar.value = String(records.length);
+      const last = records[records.length - 1];
+      step.textContent = last ? `η step ${last.step} of ${last.of} (η = ${optional(last.eta)}), ${last.iterations} iterations, ${fmt(last.seconds)} s` : 'waiting for the first η step…';
+      error.textContent = job.error || '';
+      cancel.disabled = FINAL.includes(job.status) || job.cancel_requested;
+      results.hidden = job.status !== 'succeeded';
+      const series = (name, color, f) => ({ name, color, values: records.map(f) });
+      lineChart(energy, 'energy (log₁₀)', [
+        series('total', '#222', (r) => r.energy.total), series('deform', '#1e88e5', (r) => r.energy.deform),
+        series('position', '#43a047', (r) => r.energy.position), series('stiffness', '#e53935', (r) => r.energy.stiffness),
+      ], { log: true });
+      lineChart(distortion, 'max distortion', [series('max', '#8e24aa', (r) => r.max_distortion), ...(records.some((r) => r.bound) ? [series('bound', '#999', (r) => r.bound ?? NaN)] : [])]);
+      table.replaceChildren(...records.map((r) => h('tr', {}, ...[r.step, optional(r.eta), r.iterations, r.stop_reason, fmt(r.energy.total), fmt(r.reprojection_rmse_px), fmt(r.max_distortion), optional(r.bound), r.flipped_tets, fmt(r.stiffness.mean)].map((v) => h('td', {}, String(v))))));
+    }
+    update();
+    followEvents(id, (name, data) => {
+      if (data.attempt !== undefined && data.attempt !== attempt) {
+        attempt = data.attempt;
+        records = [];
+      }
+      if (name === 'progress') records.push(data);
+      else if (name === 'state') {
+        job = { ...job, status: data.status, error: data.error };
+      }
+      update();
+      if (name === 'state' && FINAL.includes(data.status)) {
+        guard(async () => { job = await get(`/v1/jobs/${id}`); update(); await listJobs(); });
+      }
+    }, signal);
+  }
+
+  const templates = await all('/v1/templates');
+  options(templateSelect, templates.map((t) => [t.id, `#${t.id} ${t.name}`]), params.template || templates[templates.length - 1]?.id);
+  await loadSets();
+  await listJobs();
+  if (params.job) await showJob(params.job);
+  const onHash = () => { const id = hashParams().job; if (id) guard(async () => { await listJobs(); await showJob(id); }); };
+  window.addEventListener('hashchange', onHash);
+  return () => { window.removeEventListener('hashchange', onHash); following?.abort(); };
+}

@@ -1,0 +1,143 @@
+// Results of a succeeded job, per image: the deformed mesh coloured by
+// stiffness (legend), toggles for the tets and the template ghost, the
+// stiffness on the template at rest, and the photo with the clicked pixels
+// and the fitted mesh's reprojected keypoints (cameras.json); downloads and
+// "store as prior".
+
+import { all, download, get, getBytes, post, request } from './api.js';
+import { fmt, guard, h, hashParams, options, toast } from './dom.js';
+import { parseGlb } from './glb.js';
+import { heatLegend } from './heat.js';
+import { PhotoView } from './photo.js';
+import { Viewer, tetEdges } from './viewer.js';
+
+/** A weak-perspective camera of cameras.json applied to a point. */
+function project(camera, p) {
+  const [r0, r1] = camera.rotation;
+  return {
+    x: camera.scale[0] * (r0[0] * p[0] + r0[1] * p[1] + r0[2] * p[2]) + camera.translation[0],
+    y: camera.scale[1] * (r1[0] * p[0] + r1[1] * p[1] + r1[2] * p[2]) + camera.translation[1],
+  };
+}
+
+/** The surface point a click names on `mesh` (positions of the fitted surface). */
+function clickPoint(mesh, click) {
+  const p = mesh.positions;
+  const at = (v) => [p[3 * v], p[3 * v + 1], p[3 * v + 2]];
+  if (click.vertex !== undefined) return at(click.vertex);
+  const corners = [0, 1, 2].map((k) => at(mesh.indices[3 * click.face + k]));
+  return [0, 1, 2].map((a) => corners.reduce((sum, c, k) => sum + click.bary[k] * c[a], 0));
+}
+
+export async function mount(root) {
+  const jobSelect = h('select', { id: 'results-job' });
+  const side = h('div', { class: 'side' }, h('h2', {}, 'Results'), h('label', {}, 'Job', jobSelect));
+  const body = h('div', { id: 'results-body' });
+  const meshPane = h('div', { id: 'results-viewer' });
+  const photoPane = h('div', { id: 'results-photo' });
+  const meshCaption = h('div', { class: 'caption' });
+  const photoCaption = h('div', { class: 'caption' });
+  side.append(body);
+  root.append(h('div', { class: 'columns' }, side, h('div', { class: 'stage' }, h('div', {}, meshCaption, meshPane), h('div', {}, photoCaption, photoPane))));
+  const viewer = new Viewer(meshPane);
+  const photoView = new PhotoView(photoPane);
+
+  async function showJob(id) {
+    body.replaceChildren();
+    const job = await get(`/v1/jobs/${id}`);
+    if (job.status !== 'succeeded') {
+      body.append(h('p', { class: 'muted' }, `Job #${id} is ${job.status}: results come when it succeeds.`));
+      return;
+    }
+    const base = `/v1/jobs/${id}/results`;
+    const [index, cameras, set, tetmesh, ghost, rest] = await Promise.all([
+      get(base), get(`${base}/cameras.json`),
+      get(`/v1/templates/${job.template_id}/annotations/${job.annotation_set_id}`),
+      get(`/v1/templates/${job.template_id}/tetmesh`),
+      getBytes(`/v1/templates/${job.template_id}/mesh.glb`).then(parseGlb),
+      getBytes(`${base}/stiffness.glb`).then(parseGlb),
+    ]);
+    const edges = tetEdges(tetmesh.tets);
+    const max = rest.stiffness.reduce((a, b) => Math.max(a, b), 0);
+    const tabs = h('div', { class: 'tabs', id: 'result-images' });
+    const showTets = h('input', { type: 'checkbox', id: 'toggle-tets' });
+    const showGhost = h('input', { type: 'checkbox', id: 'toggle-ghost' });
+    const atRest = h('input', { type: 'checkbox', id: 'toggle-rest' });
+    const rmse = h('div', { class: 'caption', id: 'result-rmse' });
+    const legend = heatLegend(max);
+    const species = h('input', { id: 'prior-species', placeholder: 'species', size: 10 });
+    const priorName = h('input', { id: 'prior-name', placeholder: 'name', size: 12 });
+    const storePrior = h('button', { class: 'primary', id: 'store-prior' }, 'Store as prior');
+    const priorResult = h('div', { id: 'prior-result' });
+    storePrior.addEventListener('click', () => guard(async () => {
+      const prior = await post('/v1/priors', { job_id: job.id, species: species.value.trim(), name: priorName.value.trim() });
+      toast(`Stored prior ${prior.species}/${prior.name}`);
+      priorResult.replaceChildren(h('p', { class: 'ok', id: 'stored-prior' }, `Stored prior #${prior.id}. `, h('a', { href: `#/priors?species=${encodeURIComponent(prior.species)}` }, 'Priors')));
+    }));
+    const proposed = job.mode === 'proposed';
+    body.append(
+      h('div', { class: 'panel' },
+        h('div', { class: 'caption' }, `mode ${job.mode}, solver ${job.solver}, ${tetmesh.tets.length} tets, attempt ${index.attempt}`),
+        tabs, rmse, legend,
+        h('div', {}, h('label', {}, showTets, 'tets'), h('label', {}, showGhost, 'template ghost'), h('label', {}, atRest, 'stiffness on the template'))),
+      h('div', { class: 'panel' }, h('h3', {}, 'Downloads'),
+        h('div', { id: 'downloads' }, ...index.files.map((f) => h('button', { onclick: () => guard(() => download(`${base}/${f.name}`, f.name)), title: `${f.bytes} bytes` }, f.name), ' '))),
+      h('div', { class: 'panel' }, h('h3', {}, 'Store as prior'),
+        proposed ? h('div', {}, species, ' ', priorName, ' ', storePrior, priorResult) : h('p', { class: 'muted' }, 'Only a proposed job learns a stiffness prior.')));
+
+    viewer.set('ghost', ghost, { color: [0.6, 0.6, 0.6], alpha: 0.25, visible: false });
+    viewer.set('rest', rest, { visible: false });
+    let framed = false;
+
+    async function showImage(i) {
+      const camera = cameras[i];
+      [...tabs.children].forEach((b, k) => b.classList.toggle('active', k === i));
+      const [deformed, tets] = await Promise.all([
+        getBytes(`${base}/${encodeURIComponent(camera.id)}.glb`).then(parseGlb),
+        get(`${base}/${encodeURIComponent(camera.id)}.tets.json`),
+      ]);
+      viewer.set('deformed', deformed, { visible: !atRest.checked });
+      viewer.set('tets', { positions: Float32Array.from(tets.vertices.flat()), indices: edges }, { lines: true, color: [0.15, 0.2, 0.3], visible: showTets.checked });
+      if (!framed) { viewer.frame('deformed'); framed = true; }
+      meshCaption.textContent = `${camera.id}: the fitted mesh coloured by stiffness`;
+      const image = set.annotations.images.find((im) => im.id === camera.id);
+      let picture = null;
+      if (set.photos.includes(camera.id)) {
+        const blob = await (await request('GET', `/v1/templates/${job.template_id}/annotations/${job.annotation_set_id}/photos/${encodeURIComponent(camera.id)}`)).blob();
+        picture = await createImageBitmap(blob);
+      }
+      const width = image.width ?? picture?.width ?? 1000;
+      const height = image.height ?? picture?.height ?? 1000;
+      photoView.setImage(picture, width, height);
+      const clicked = image.clicks.map((c) => ({ x: c.x, y: c.y }));
+      const fitted = image.clicks.map((c) => project(camera, clickPoint(deformed, c)));
+      photoView.setMarkers([
+        ...clicked.map((p, k) => ({ ...p, label: k + 1, color: '#2e7d32' })),
+        ...fitted.map((p) => ({ ...p, color: '#e53935', cross: true })),
+      ], clicked.map((p, k) => [p, fitted[k]]));
+      photoCaption.textContent = `${picture ? 'photo' : 'no photo stored'}: clicks (green, numbered) and the fitted mesh's keypoints (red ×)`;
+      rmse.textContent = `reprojection RMSE ${fmt(camera.reprojection_rmse_px)} px`;
+      meshPane.dataset.ready = camera.id;
+    }
+
+    tabs.append(...cameras.map((c, i) => h('button', { onclick: () => guard(() => showImage(i)) }, c.id)));
+    showTets.addEventListener('change', () => viewer.show('tets', showTets.checked));
+    showGhost.addEventListener('change', () => viewer.show('ghost', showGhost.checked));
+    atRest.addEventListener('change', () => { viewer.show('rest', atRest.checked); viewer.show('deformed', !atRest.checked); });
+    await showImage(0);
+  }
+
+  const jobs = (await all('/v1/jobs?status=succeeded')).reverse();
+  const chosen = hashParams().job || jobs[0]?.id;
+  options(jobSelect, jobs.map((j) => [j.id, `#${j.id} ${j.mode} (template #${j.template_id})`]), chosen);
+  jobSelect.addEventListener('change', () => { location.hash = `#/results?job=${jobSelect.value}`; });
+  const onHash = () => { const id = hashParams().job; if (id) guard(() => showJob(id)); };
+  window.addEventListener('hashchange', onHash);
+  if (chosen) await showJob(chosen);
+  else body.append(h('p', { class: 'muted' }, 'No succeeded jobs yet.'));
+  return () => {
+    window.removeEventListener('hashchange', onHash);
+    viewer.dispose();
+    photoView.dispose();
+  };
+}
