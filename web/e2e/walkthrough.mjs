@@ -1,0 +1,264 @@
+// The web UI's whole flow in headless Chromium, against a running `fauna
+// serve` and a `fauna synth` dataset: upload the template, annotate photos
+// by clicking pairs on the template and the photo, run a job while the
+// progress view updates, check the results' overlay and 3D view, store a
+// prior and inspect it. Any console error or page error fails it.
+// Used by run.mjs (the test) and screenshots.mjs (docs/screenshots/).
+
+import { chromium } from 'playwright-core';
+import { mkdtempSync, readFileSync, rmSync } from 'node:fs';
+import { tmpdir } from 'node:os';
+import { join } from 'node:path';
+
+/** Chromium's flags here: no sandbox (root in a container), no GPU (SwiftShader WebGL), no network chatter. */
+const ARGS = [
+  '--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--disable-background-networking',
+  '--disable-component-update', '--no-first-run', '--disable-sync', '--use-angle=swiftshader', '--enable-unsafe-swiftshader',
+];
+
+/** Clicks per annotated photo: more than the 6 needed, few enough to be quick. */
+const PAIRS_PER_PHOTO = 10;
+
+function readObj(path) {
+  const positions = [];
+  const faces = [];
+  for (const line of readFileSync(path, 'utf8').split('\n')) {
+    const [tag, ...rest] = line.trim().split(/\s+/);
+    if (tag === 'v') positions.push(rest.map(Number));
+    else if (tag === 'f') faces.push(rest.map((r) => Number(r.split('/')[0]) - 1));
+  }
+  return { positions, faces };
+}
+
+function check(condition, message) {
+  if (!condition) throw new Error(`check failed: ${message}`);
+}
+
+/** Pixels of a canvas (WebGL or 2D) that differ from its top-left pixel, counted in the page. */
+const SAMPLE_CANVAS = (canvas) => {
+  const copy = document.createElement('canvas');
+  copy.width = canvas.width;
+  copy.height = canvas.height;
+  const ctx = copy.getContext('2d');
+  ctx.drawImage(canvas, 0, 0);
+  const data = ctx.getImageData(0, 0, copy.width, copy.height).data;
+  let differ = 0;
+  let red = 0;
+  let green = 0;
+  for (let i = 0; i < data.length; i += 4) {
+    if (Math.abs(data[i] - data[0]) + Math.abs(data[i + 1] - data[1]) + Math.abs(data[i + 2] - data[2]) > 30) differ++;
+    if (data[i] > 200 && data[i + 1] < 90 && data[i + 2] < 90) red++;
+    if (data[i] < 80 && data[i + 1] > 100 && data[i + 1] < 150 && data[i + 2] < 80) green++;
+  }
+  return { differ, red, green, total: data.length / 4 };
+};
+
+async function canvasStats(page, selector) {
+  return page.locator(selector).first().evaluate(SAMPLE_CANVAS);
+}
+
+/**
+ * Renders "photos" of the synthetic animal: its posed ground-truth mesh
+ * projected with the true camera, shaded by facing, as PNG buffers.
+ */
+async function renderPhotos(page, synthDir, images) {
+  const cameras = JSON.parse(readFileSync(join(synthDir, 'cameras_gt.json'), 'utf8'));
+  const poses = JSON.parse(readFileSync(join(synthDir, 'gt_map.json'), 'utf8'));
+  const photos = [];
+  for (const image of images) {
+    const camera = cameras.find((c) => c.id === image.id);
+    const mesh = readObj(join(synthDir, 'gt', `${poses[image.id]}.obj`));
+    const [r0, r1, r2] = camera.rotation;
+    const dot = (r, p) => r[0] * p[0] + r[1] * p[1] + r[2] * p[2];
+    const projected = mesh.positions.map((p) => [camera.scale[0] * dot(r0, p) + camera.translation[0], camera.scale[1] * dot(r1, p) + camera.translation[1], dot(r2, p)]);
+    const triangles = mesh.faces.map((f) => {
+      const [a, b, c] = f.map((v) => projected[v]);
+      const area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+      return { pts: [a, b, c].map((p) => [p[0], p[1]]), depth: a[2] + b[2] + c[2], area };
+    });
+    const png = await page.evaluate(({ width, height, triangles }) => {
+      const canvas = document.createElement('canvas');
+      canvas.width = width;
+      canvas.height = height;
+      const ctx = canvas.getContext('2d');
+      const sky = ctx.createLinearGradient(0, 0, 0, height);
+      sky.addColorStop(0, '#b3cde0');
+      sky.addColorStop(1, '#6f8f5f');
+      ctx.fillStyle = sky;
+      ctx.fillRect(0, 0, width, height);
+      triangles.sort((a, b) => b.depth - a.depth);
+      const biggest = Math.max(...triangles.map((t) => Math.abs(t.area)));
+      for (const t of triangles) {
+        const shade = Math.round(110 + 110 * Math.sqrt(Math.abs(t.area) / biggest));
+        ctx.fillStyle = `rgb(${shade}, ${Math.round(shade * 0.8)}, ${Math.round(shade * 0.6)})`;
+        ctx.beginPath();
+        t.pts.forEach(([x, y], i) => (i ? ctx.lineTo(x, y) : ctx.moveTo(x, y)));
+        ctx.closePath();
+        ctx.fill();
+      }
+      return canvas.toDataURL('image/png');
+    }, { width: image.width, height: image.height, triangles });
+    photos.push({ name: `${image.id}.png`, mimeType: 'image/png', buffer: Buffer.from(png.split(',')[1], 'base64') });
+  }
+  return photos;
+}
+
+/** Drags the template view half a turn around (the viewer turns 0.01 rad per pixel). */
+async function orbitHalfTurn(page) {
+  const box = await page.locator('#annotate-viewer').boundingBox();
+  const y = box.y + box.height * 0.9;
+  await page.mouse.move(box.x + box.width / 2 - 157, y);
+  await page.mouse.down();
+  await page.mouse.move(box.x + box.width / 2 + 157, y, { steps: 10 });
+  await page.mouse.up();
+}
+
+/**
+ * Runs the flow; `shot(page, name)` is called on each view (for screenshots).
+ * Returns the number of console errors (0 on success); throws on a failed check.
+ */
+export async function walkthrough(url, synthDir, { shot = async () => {}, log = console.log } = {}) {
+  const profile = mkdtempSync(join(tmpdir(), 'fauna-chromium-'));
+  const context = await chromium.launchPersistentContext(profile, {
+    executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
+    args: ARGS,
+    viewport: { width: 1280, height: 800 },
+    acceptDownloads: true,
+  });
+  const errors = [];
+  const page = context.pages()[0] || (await context.newPage());
+  try {
+    // The one failed request the flow asks for: saving with a photo not yet annotated.
+    let expected422 = 0;
+    page.on('console', (m) => {
+      if (m.type() !== 'error') return;
+      if (expected422 && m.text().includes('status of 422')) expected422 -= 1;
+      else errors.push(`console: ${m.text()}`);
+    });
+    page.on('pageerror', (e) => errors.push(`page error: ${e.message}`));
+    page.setDefaultTimeout(30000);
+    const annotations = JSON.parse(readFileSync(join(synthDir, 'annotations.json'), 'utf8'));
+    const images = annotations.images;
+
+    log('templates: upload the synthetic template');
+    await page.goto(url);
+    await page.fill('#template-tets', '300');
+    await page.fill('#template-species', 'synthcat');
+    await page.setInputFiles('#mesh-file', join(synthDir, 'template.obj'));
+    await page.waitForSelector('#upload-status[data-uploaded]');
+    const templateId = await page.getAttribute('#upload-status', 'data-uploaded');
+    await page.waitForSelector(`#template-viewer[data-ready="${templateId}"]`);
+    check((await canvasStats(page, '#template-viewer canvas')).differ > 1000, 'the template view renders the mesh');
+    await shot(page, 'templates');
+
+    log('annotate: photos and click pairs');
+    await page.goto(`${url}/#/annotate?template=${templateId}`);
+    await page.waitForSelector(`#annotate-viewer[data-ready="${templateId}"]`);
+    await page.setInputFiles('#photo-file', await renderPhotos(page, synthDir, images));
+    await page.waitForFunction((n) => window.faunaAnnotate?.photos().length === n, images.length);
+    await page.keyboard.press('n'); // the first photo (from the last one added)
+    for (const image of images) {
+      await page.waitForSelector(`#annotate-photo[data-photo="${image.id}"]`);
+      // Template points the camera sees (a pick there lands next to the vertex), where they show now.
+      const visible = (k) => page.evaluate(({ vertex }) => {
+        const { viewer } = window.faunaAnnotate;
+        const mesh = viewer.layers.get('template').mesh;
+        const rect = viewer.canvas.getBoundingClientRect();
+        const p = [0, 1, 2].map((a) => mesh.positions[3 * vertex + a]);
+        const s = viewer.clientPoint(p);
+        const inside = s.x > rect.left + 10 && s.x < rect.right - 10 && s.y > rect.top + 10 && s.y < rect.bottom - 10;
+        // Not on an outline: picks half a pixel around it land there too.
+        const near = (dx, dy) => {
+          const hit = viewer.pick(s.x - rect.left + dx, s.y - rect.top + dy);
+          return hit && Math.hypot(...hit.point.map((v, a) => v - p[a])) < 0.03;
+        };
+        return inside && [[0, 0], [0.5, 0], [-0.5, 0], [0, 0.5], [0, -0.5]].every(([dx, dy]) => near(dx, dy)) ? s : null;
+      }, image.clicks[k]);
+      let pairs = 0;
+      const used = new Set();
+      for (const side of [0, 1]) {
+        if (side) await orbitHalfTurn(page);
+        for (const [k, c] of image.clicks.entries()) {
+        if (pairs === PAIRS_PER_PHOTO) break;
+        if (used.has(k) || !(await visible(k))) continue;
+        used.add(k);
+        // Either order: template first for even pairs, photo first for odd ones.
+        const clickTemplate = async () => { const s = await visible(k); await page.mouse.click(s.x, s.y); };
+        const clickPhoto = async () => {
+          const s = await page.evaluate(({ x, y }) => window.faunaAnnotate.photoView.clientPoint(x, y), c);
+          await page.mouse.click(s.x, s.y);
+        };
+        for (const click of pairs % 2 ? [clickPhoto, clickTemplate] : [clickTemplate, clickPhoto]) await click();
+        pairs += 1;
+        }
+      }
+      check(pairs === PAIRS_PER_PHOTO, `${image.id}: ${PAIRS_PER_PHOTO} synthetic clicks are visible in the template view`);
+      await page.waitForFunction((n) => document.querySelector('#pair-counter').textContent.startsWith(`${n} pairs`), PAIRS_PER_PHOTO);
+      if (image === images[0]) {
+        await shot(page, 'annotate');
+        // Saving now: the server's 422 names the photo without clicks, and the page shows it.
+        expected422 = 1;
+        await page.click('#save-set');
+        await page.waitForSelector('#save-result .error');
+        check(expected422 === 0, 'the save was refused with 422');
+        const tab = await page.textContent(`#photo-tabs button:nth-child(2)`);
+        check(tab.includes('⚠'), `the photo without clicks is marked (${tab})`);
+      }
+      await page.keyboard.press('n');
+    }
+    await page.fill('#set-name', 'e2e');
+    await page.click('#save-set');
+    await page.waitForSelector('#saved-set');
+    check(!(await page.textContent('#photo-tabs')).includes('⚠'), 'the saved set has no issues left');
+    const setId = await page.getAttribute('#saved-set', 'data-set');
+
+    log('jobs: a short proposed fit');
+    await page.click('#save-result a');
+    // The jobs view offers the new set.
+    await page.waitForFunction((id) => document.querySelector('#job-set')?.value === id, setId);
+    await page.selectOption('#job-mode', 'proposed');
+    await page.fill('#param-steps', '3');
+    await page.fill('#param-max_iter', '3');
+    await page.click('#start-job');
+    await page.waitForSelector('#job-detail[data-status="succeeded"]', { timeout: 60000 });
+    check((await page.locator('#job-detail tbody tr').count()) === 3, 'one progress row per η step');
+    check((await page.getAttribute('#job-progress', 'value')) === '3', 'the progress bar is full');
+    check((await canvasStats(page, '#chart-energy')).differ > 200, 'the energy chart is drawn');
+    check((await canvasStats(page, '#chart-distortion')).differ > 100, 'the distortion chart is drawn');
+    await shot(page, 'jobs');
+
+    log('results: 3D view, overlay, toggles, prior');
+    await page.click('#job-results');
+    await page.waitForSelector(`#results-viewer[data-ready="${images[0].id}"]`);
+    check((await canvasStats(page, '#results-viewer canvas')).differ > 1000, 'the fitted mesh renders');
+    const overlay = await canvasStats(page, '#results-photo canvas');
+    check(overlay.green > 20 && overlay.red > 20, `the photo shows clicks and reprojected keypoints (${JSON.stringify(overlay)})`);
+    await page.check('#toggle-tets');
+    await page.check('#toggle-ghost');
+    check((await canvasStats(page, '#results-viewer canvas')).differ > 1000, 'the mesh with tets and ghost renders');
+    await shot(page, 'results');
+    await page.uncheck('#toggle-tets');
+    await page.uncheck('#toggle-ghost');
+    await page.fill('#prior-species', 'synthcat');
+    await page.fill('#prior-name', 'e2e');
+    await page.click('#store-prior');
+    await page.waitForSelector('#stored-prior');
+
+    log('priors: list and inspect');
+    await page.click('#prior-result a');
+    await page.waitForSelector('#prior-viewer[data-ready]');
+    check((await page.locator('#prior-list tbody tr').count()) === 1, 'the prior is listed');
+    check((await canvasStats(page, '#prior-viewer canvas')).differ > 1000, 'the prior renders on the template');
+    await shot(page, 'priors');
+  } catch (e) {
+    // A picture of the page as it failed, when asked for.
+    if (process.env.FAUNA_E2E_FAILURE_SCREENSHOT) await page.screenshot({ path: process.env.FAUNA_E2E_FAILURE_SCREENSHOT });
+    for (const error of errors) log(error);
+    throw e;
+  } finally {
+    await context.close();
+    rmSync(profile, { recursive: true, force: true });
+  }
+  for (const e of errors) log(e);
+  return errors.length;
+}
