@@ -1,6 +1,6 @@
 //! The web UI end to end in headless Chromium (web/e2e/walkthrough.mjs,
-//! Playwright): a real `fauna serve` on loopback with a fresh database and a
-//! `fauna synth` dataset. Skipped, saying so, when Chromium or the e2e
+//! Playwright): a real `fauna serve` on loopback with a fresh database, a
+//! write token and a `fauna synth` dataset. Skipped, saying so, when Chromium or the e2e
 //! packages (`npm ci` in web/e2e) are absent.
 
 #![cfg(all(feature = "service", feature = "tetgen"))]
@@ -27,14 +27,20 @@ fn the_web_ui_goes_from_a_template_to_a_stored_prior_in_chromium() {
     let chromium = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
     let missing: Vec<String> = [
         (Path::new(&chromium).to_path_buf(), "chromium"),
-        (e2e.join("node_modules/playwright-core"), "playwright-core (npm ci in web/e2e)"),
+        (
+            e2e.join("node_modules/playwright-core"),
+            "playwright-core (npm ci in web/e2e)",
+        ),
     ]
     .into_iter()
     .filter(|(path, _)| !path.exists())
     .map(|(_, what)| what.to_string())
     .collect();
     if !missing.is_empty() || Command::new("node").arg("--version").output().is_err() {
-        eprintln!("skipping the web e2e test: no {} or node", missing.join(", "));
+        eprintln!(
+            "skipping the web e2e test: no {} or node",
+            missing.join(", ")
+        );
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -46,9 +52,15 @@ fn the_web_ui_goes_from_a_template_to_a_stored_prior_in_chromium() {
         .status()
         .unwrap();
     assert!(status.success());
+    // The page must send the token it is given with every request.
+    let token = "web-e2e-write-token-0123";
+    let tokens = dir.path().join("tokens");
+    std::fs::write(&tokens, format!("write {token}\n")).unwrap();
     let mut server = Server(
         Command::new(FAUNA)
-            .args(["serve", "--addr", "127.0.0.1:0", "--db"])
+            .args(["serve", "--addr", "127.0.0.1:0", "--token-file"])
+            .arg(&tokens)
+            .arg("--db")
             .arg(dir.path().join("fauna.db"))
             .arg("--data-dir")
             .arg(dir.path().join("data"))
@@ -68,6 +80,7 @@ fn the_web_ui_goes_from_a_template_to_a_stored_prior_in_chromium() {
         .arg(e2e.join("run.mjs"))
         .arg(&url)
         .arg(&synth)
+        .arg(token)
         .env("CHROMIUM", &chromium)
         .status()
         .unwrap();

@@ -1,9 +1,9 @@
-// The e2e test (run by tests/web.rs): node run.mjs URL SYNTH_DIR
+// The e2e test (run by tests/web.rs): node run.mjs URL SYNTH_DIR [TOKEN]
 import { walkthrough } from './walkthrough.mjs';
 
-const [url, synthDir] = process.argv.slice(2);
+const [url, synthDir, token] = process.argv.slice(2);
 try {
-  const errors = await walkthrough(url.replace(/\/$/, ''), synthDir);
+  const errors = await walkthrough(url.replace(/\/$/, ''), synthDir, { token });
   if (errors) {
     console.error(`${errors} console errors`);
     process.exit(1);

@@ -114,10 +114,11 @@ async function orbitHalfTurn(page) {
 }
 
 /**
- * Runs the flow; `shot(page, name)` is called on each view (for screenshots).
+ * Runs the flow, typing `token` into the page's token field when the server
+ * needs one; `shot(page, name)` is called on each view (for screenshots).
  * Returns the number of console errors (0 on success); throws on a failed check.
  */
-export async function walkthrough(url, synthDir, { shot = async () => {}, log = console.log } = {}) {
+export async function walkthrough(url, synthDir, { token = '', shot = async () => {}, log = console.log } = {}) {
   const profile = mkdtempSync(join(tmpdir(), 'fauna-chromium-'));
   const context = await chromium.launchPersistentContext(profile, {
     executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
@@ -128,11 +129,13 @@ export async function walkthrough(url, synthDir, { shot = async () => {}, log = 
   const errors = [];
   const page = context.pages()[0] || (await context.newPage());
   try {
-    // The one failed request the flow asks for: saving with a photo not yet annotated.
-    let expected422 = 0;
+    // The failed requests the flow asks for (their HTTP statuses): the first
+    // page without the token, and saving with a photo not yet annotated.
+    const expected = [];
     page.on('console', (m) => {
       if (m.type() !== 'error') return;
-      if (expected422 && m.text().includes('status of 422')) expected422 -= 1;
+      const status = Number((m.text().match(/status of (\d+)/) || [])[1]);
+      if (expected.includes(status)) expected.splice(expected.indexOf(status), 1);
       else errors.push(`console: ${m.text()}`);
     });
     page.on('pageerror', (e) => errors.push(`page error: ${e.message}`));
@@ -141,7 +144,14 @@ export async function walkthrough(url, synthDir, { shot = async () => {}, log = 
     const images = annotations.images;
 
     log('templates: upload the synthetic template');
-    await page.goto(url);
+    if (token) {
+      expected.push(401);
+      await page.goto(url);
+      await page.waitForSelector('.toast.error:has-text("bearer token")');
+      check(!expected.length, 'the page without its token was refused with 401');
+      await page.fill('#token', token);
+      await page.press('#token', 'Enter');
+    } else await page.goto(url);
     await page.fill('#template-tets', '300');
     await page.fill('#template-species', 'synthcat');
     await page.setInputFiles('#mesh-file', join(synthDir, 'template.obj'));
@@ -197,10 +207,10 @@ export async function walkthrough(url, synthDir, { shot = async () => {}, log = 
       if (image === images[0]) {
         await shot(page, 'annotate');
         // Saving now: the server's 422 names the photo without clicks, and the page shows it.
-        expected422 = 1;
+        expected.push(422);
         await page.click('#save-set');
         await page.waitForSelector('#save-result .error');
-        check(expected422 === 0, 'the save was refused with 422');
+        check(!expected.length, 'the save was refused with 422');
         const tab = await page.textContent(`#photo-tabs button:nth-child(2)`);
         check(tab.includes('⚠'), `the photo without clicks is marked (${tab})`);
       }

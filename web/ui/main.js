@@ -33,6 +33,7 @@ async function route() {
     unmount = (await module.mount(root, hashParams())) || null;
   } catch (e) {
     toast(e.message || e, 'error');
+    if (e.status === 401) input.focus();
   }
 }
 
