@@ -1155,7 +1155,10 @@ async fn the_web_ui_is_served_with_its_content_types() {
     let mut server = TestServer::start(|_| {}).await;
     let api = server.api.clone();
     let index = api.get("/").await;
-    assert_eq!(index.header("content-type"), Some("text/html; charset=utf-8"));
+    assert_eq!(
+        index.header("content-type"),
+        Some("text/html; charset=utf-8")
+    );
     assert!(String::from_utf8_lossy(&index.body).contains("ui/main.js"));
     let main = api.get("/ui/main.js").await;
     assert_eq!(
@@ -1164,7 +1167,10 @@ async fn the_web_ui_is_served_with_its_content_types() {
     );
     let css = api.get("/ui/style.css").await;
     assert_eq!(css.header("content-type"), Some("text/css; charset=utf-8"));
-    assert_eq!(code(&api.get("/ui/missing.js").await), (404, "not_found".into()));
+    assert_eq!(
+        code(&api.get("/ui/missing.js").await),
+        (404, "not_found".into())
+    );
     server.stop().await;
 }
 
@@ -1193,7 +1199,10 @@ async fn photos_of_annotated_images_are_stored_and_served() {
     assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
     assert_eq!(r.json()["sha256"], sha256_hex(&png));
     let got = api.get(&photo("img-000")).await;
-    assert_eq!((got.status, got.header("content-type")), (200, Some("image/png")));
+    assert_eq!(
+        (got.status, got.header("content-type")),
+        (200, Some("image/png"))
+    );
     assert_eq!(got.body, png);
     let full = api
         .get(&format!("/v1/templates/{tid}/annotations/{set}"))
@@ -1205,12 +1214,20 @@ async fn photos_of_annotated_images_are_stored_and_served() {
     let got = api.get(&photo("img-000")).await;
     assert_eq!(got.header("content-type"), Some("image/jpeg"));
     assert_eq!(got.body, jpeg);
-    let stored = std::fs::read_dir(server.dir.path().join(format!("data/templates/{tid}/photos")))
-        .unwrap()
-        .count();
+    let stored = std::fs::read_dir(
+        server
+            .dir
+            .path()
+            .join(format!("data/templates/{tid}/photos")),
+    )
+    .unwrap()
+    .count();
     assert_eq!(stored, 1, "the replaced photo's file is removed");
 
-    assert_eq!(code(&put(photo("img-009"), "image/png", &png).await), (404, "not_found".into()));
+    assert_eq!(
+        code(&put(photo("img-009"), "image/png", &png).await),
+        (404, "not_found".into())
+    );
     assert_eq!(
         code(&put(photo("img-000"), "text/plain", b"hello").await),
         (415, "unsupported_media_type".into())
@@ -1219,12 +1236,22 @@ async fn photos_of_annotated_images_are_stored_and_served() {
         code(&put(photo("img-000"), "image/png", &jpeg).await),
         (422, "invalid_photo".into())
     );
-    assert_eq!(code(&api.get(&photo("img-009")).await), (404, "not_found".into()));
+    assert_eq!(
+        code(&api.get(&photo("img-009")).await),
+        (404, "not_found".into())
+    );
     let other = format!("/v1/templates/{tid}/annotations/{}/photos/img-000", set + 1);
     assert_eq!(code(&api.get(&other).await), (404, "not_found".into()));
-    assert_eq!(api.get(&photo("img-000")).await.body, jpeg, "refused uploads change nothing");
+    assert_eq!(
+        api.get(&photo("img-000")).await.body,
+        jpeg,
+        "refused uploads change nothing"
+    );
 
-    assert_eq!(api.delete(&format!("/v1/templates/{tid}")).await.status, 204);
+    assert_eq!(
+        api.delete(&format!("/v1/templates/{tid}")).await.status,
+        204
+    );
     assert_eq!(api.get(&photo("img-000")).await.status, 404);
     server.stop().await;
 }

@@ -113,11 +113,7 @@ pub async fn list(
     )))
 }
 
-async fn find_set(
-    state: &AppStateRef,
-    template_id: i64,
-    id: i64,
-) -> ApiResult<AnnotationSetRow> {
+async fn find_set(state: &AppStateRef, template_id: i64, id: i64) -> ApiResult<AnnotationSetRow> {
     match rows::annotation_set(&state.db, id).await? {
         Some(s) if s.template_id == template_id => Ok(s),
         _ => Err(ApiError::not_found("annotation set", id)),
@@ -179,8 +175,8 @@ pub async fn put_photo(
     }
     let st = state.0.clone();
     let bytes = body.clone();
-    let (file, sha256) = blocking(move || st.store.put_photo(&template, id, &bytes, extension))
-        .await??;
+    let (file, sha256) =
+        blocking(move || st.store.put_photo(&template, id, &bytes, extension)).await??;
     let row = PhotoRow {
         annotation_set_id: id,
         image_id,
@@ -212,13 +208,15 @@ pub async fn photo(
     Path((template_id, id, image_id)): Path<(i64, i64, String)>,
 ) -> ApiResult<Response> {
     find_set(&state, template_id, id).await?;
-    let row = rows::photo(&state.db, id, &image_id).await?.ok_or_else(|| {
-        ApiError::new(
-            StatusCode::NOT_FOUND,
-            "not_found",
-            format!("no photo of image {image_id:?} in annotation set {id}"),
-        )
-    })?;
+    let row = rows::photo(&state.db, id, &image_id)
+        .await?
+        .ok_or_else(|| {
+            ApiError::new(
+                StatusCode::NOT_FOUND,
+                "not_found",
+                format!("no photo of image {image_id:?} in annotation set {id}"),
+            )
+        })?;
     let st = state.0.clone();
     let bytes = blocking(move || st.store.read_checked(&row.file, &row.sha256)).await??;
     let content_type = PHOTO_FORMATS

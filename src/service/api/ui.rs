@@ -6,26 +6,38 @@ use crate::service::error::{ApiError, ApiResult};
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 
-/// Every file of `web/ui/` with its Content-Type.
-const FILES: [(&str, &str, &[u8]); 15] = [
-    ("style.css", "text/css; charset=utf-8", include_bytes!("../../../web/ui/style.css")),
-    ("main.js", JS, include_bytes!("../../../web/ui/main.js")),
-    ("api.js", JS, include_bytes!("../../../web/ui/api.js")),
-    ("dom.js", JS, include_bytes!("../../../web/ui/dom.js")),
-    ("viewer.js", JS, include_bytes!("../../../web/ui/viewer.js")),
-    ("glb.js", JS, include_bytes!("../../../web/ui/glb.js")),
-    ("photo.js", JS, include_bytes!("../../../web/ui/photo.js")),
-    ("regions.js", JS, include_bytes!("../../../web/ui/regions.js")),
-    ("chart.js", JS, include_bytes!("../../../web/ui/chart.js")),
-    ("heat.js", JS, include_bytes!("../../../web/ui/heat.js")),
-    ("view-templates.js", JS, include_bytes!("../../../web/ui/view-templates.js")),
-    ("view-annotate.js", JS, include_bytes!("../../../web/ui/view-annotate.js")),
-    ("view-jobs.js", JS, include_bytes!("../../../web/ui/view-jobs.js")),
-    ("view-results.js", JS, include_bytes!("../../../web/ui/view-results.js")),
-    ("view-priors.js", JS, include_bytes!("../../../web/ui/view-priors.js")),
-];
+/// `(name, Content-Type, bytes)` of a file of `web/ui/`.
+macro_rules! web_file {
+    ($name:literal, $content_type:expr) => {
+        (
+            $name,
+            $content_type,
+            include_bytes!(concat!("../../../web/ui/", $name)),
+        )
+    };
+}
 
 const JS: &str = "text/javascript; charset=utf-8";
+const CSS: &str = "text/css; charset=utf-8";
+
+/// Every file of `web/ui/` with its Content-Type.
+const FILES: [(&str, &str, &[u8]); 15] = [
+    web_file!("style.css", CSS),
+    web_file!("main.js", JS),
+    web_file!("api.js", JS),
+    web_file!("dom.js", JS),
+    web_file!("viewer.js", JS),
+    web_file!("glb.js", JS),
+    web_file!("photo.js", JS),
+    web_file!("regions.js", JS),
+    web_file!("chart.js", JS),
+    web_file!("heat.js", JS),
+    web_file!("view-templates.js", JS),
+    web_file!("view-annotate.js", JS),
+    web_file!("view-jobs.js", JS),
+    web_file!("view-results.js", JS),
+    web_file!("view-priors.js", JS),
+];
 
 const INDEX: &[u8] = include_bytes!("../../../web/index.html");
 

@@ -20,7 +20,11 @@ use std::time::Duration;
 /// The migrations, embedded at build time from `migrations/`.
 const MIGRATIONS: &[(i64, &str, &str)] = &[
     (1, "init", include_str!("../../../migrations/0001_init.sql")),
-    (2, "photos", include_str!("../../../migrations/0002_photos.sql")),
+    (
+        2,
+        "photos",
+        include_str!("../../../migrations/0002_photos.sql"),
+    ),
 ];
 
 #[derive(Debug)]

@@ -248,13 +248,12 @@ pub struct PhotoRow {
 
 /// Stores (or replaces) a photo; returns the file of the photo it replaced.
 pub async fn put_photo(tx: &mut Tx, p: &PhotoRow) -> Result<Option<String>, sqlx::Error> {
-    let replaced: Option<String> = sqlx::query_scalar(
-        "SELECT file FROM photos WHERE annotation_set_id = ? AND image_id = ?",
-    )
-    .bind(p.annotation_set_id)
-    .bind(&p.image_id)
-    .fetch_optional(&mut **tx)
-    .await?;
+    let replaced: Option<String> =
+        sqlx::query_scalar("SELECT file FROM photos WHERE annotation_set_id = ? AND image_id = ?")
+            .bind(p.annotation_set_id)
+            .bind(&p.image_id)
+            .fetch_optional(&mut **tx)
+            .await?;
     sqlx::query(
         "INSERT OR REPLACE INTO photos
          (annotation_set_id, image_id, content_type, file, bytes, sha256, created_at)
@@ -272,11 +271,7 @@ pub async fn put_photo(tx: &mut Tx, p: &PhotoRow) -> Result<Option<String>, sqlx
     Ok(replaced.filter(|f| *f != p.file))
 }
 
-pub async fn photo(
-    db: &Db,
-    set_id: i64,
-    image_id: &str,
-) -> Result<Option<PhotoRow>, sqlx::Error> {
+pub async fn photo(db: &Db, set_id: i64, image_id: &str) -> Result<Option<PhotoRow>, sqlx::Error> {
     Ok(
         sqlx::query("SELECT * FROM photos WHERE annotation_set_id = ? AND image_id = ?")
             .bind(set_id)
