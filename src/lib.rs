@@ -17,6 +17,7 @@
 //!   (eqn:opt_convex) and its solvers: sparse least squares (`unbounded`),
 //!   fauna's ADMM (the default) and Clarabel's SDP (feature `sdp`);
 //! - [`fit`]: Algorithm 1, the modes and schedules, and the fit's artefacts;
+//! - [`eval`]: the Table-1 metrics against vertex-aligned ground truth (§6);
 //! - [`service`] (feature `service`): `fauna serve`, the HTTP API and job
 //!   queue around [`fit`].
 //!
@@ -25,6 +26,7 @@
 
 pub mod annotations;
 pub mod camera;
+pub mod eval;
 pub mod fit;
 pub mod fsutil;
 pub mod mesh;

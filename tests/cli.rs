@@ -269,3 +269,51 @@ fn demo_writes_the_dataset_and_the_prepared_template_then_prepare_accepts_its_te
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(json(&again.join("report.json"))["tets"], report["tets"]);
 }
+
+#[test]
+fn eval_reports_every_image_and_names_a_missing_ground_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let (pred, gt) = (dir.path().join("pred"), dir.path().join("gt"));
+    std::fs::create_dir_all(&pred).unwrap();
+    std::fs::create_dir_all(&gt).unwrap();
+    let tetrahedron = |scale: f64| {
+        format!(
+            "v 0 0 0\nv {scale} 0 0\nv 0 {scale} 0\nv 0 0 {scale}\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
+        )
+    };
+    std::fs::write(gt.join("pose-a.obj"), tetrahedron(1.0)).unwrap();
+    std::fs::write(pred.join("img-0.obj"), tetrahedron(2.5)).unwrap();
+    std::fs::write(pred.join("img-1.obj"), tetrahedron(1.0)).unwrap();
+    let map = dir.path().join("gt_map.json");
+    std::fs::write(&map, r#"{"img-0": "pose-a", "img-1": "pose-a"}"#).unwrap();
+    let args = |map: &Path| {
+        [
+            "eval",
+            "--pred",
+            pred.to_str().unwrap(),
+            "--gt",
+            gt.to_str().unwrap(),
+            "--map",
+            map.to_str().unwrap(),
+            "--json",
+        ]
+        .map(String::from)
+    };
+    let o = Command::new(env!("CARGO_BIN_EXE_fauna"))
+        .args(args(&map))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["images"].as_array().unwrap().len(), 2);
+    let stretch = report["mean"]["stretch"].as_f64().unwrap();
+    assert!((stretch - 1.0).abs() < 1e-9, "{report}");
+
+    std::fs::write(&map, r#"{"img-0": "pose-a"}"#).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_fauna"))
+        .args(args(&map))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("img-1"), "{}", stderr(&o));
+}

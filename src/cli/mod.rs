@@ -5,6 +5,7 @@ mod bench;
 mod bench_compare;
 #[cfg(feature = "service")]
 mod bench_serve;
+mod eval;
 mod fit;
 #[cfg(feature = "service")]
 mod serve;
@@ -40,6 +41,9 @@ enum Command {
     Fit(fit::FitArgs),
     /// Run the main job on the built-in synthetic animal: `synth`, then `fit`.
     Demo(DemoArgs),
+    /// The Table-1 metrics (§6) of predicted meshes against vertex-aligned
+    /// ground truth, per image and averaged.
+    Eval(eval::EvalArgs),
     /// Measure fauna's stages and print the figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -158,6 +162,7 @@ pub fn run() -> ExitCode {
         Command::Prepare(args) => run_prepare(&args.template, &args.out, &args.options).map(|_| ()),
         Command::Fit(args) => fit::run(&args).map(|_| ()),
         Command::Demo(args) => demo(&args),
+        Command::Eval(args) => eval::run(&args),
         Command::Bench(command) => bench::run(command),
         #[cfg(feature = "service")]
         Command::Serve(args) => serve::run(&args),
