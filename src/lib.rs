@@ -18,6 +18,7 @@
 //!   fauna's ADMM (the default) and Clarabel's SDP (feature `sdp`);
 //! - [`fit`]: Algorithm 1, the modes and schedules, and the fit's artefacts;
 //! - [`eval`]: the Table-1 metrics against vertex-aligned ground truth (§6);
+//! - [`experiment`]: the synthetic-view protocol of §6 and Table 1;
 //! - [`service`] (feature `service`): `fauna serve`, the HTTP API and job
 //!   queue around [`fit`].
 //!
@@ -27,6 +28,7 @@
 pub mod annotations;
 pub mod camera;
 pub mod eval;
+pub mod experiment;
 pub mod fit;
 pub mod fsutil;
 pub mod mesh;

@@ -317,3 +317,63 @@ fn eval_reports_every_image_and_names_a_missing_ground_truth() {
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("img-1"), "{}", stderr(&o));
 }
+
+#[test]
+fn experiment_table1_on_a_small_synthetic_set_has_every_row_finite() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("table1");
+    let o = fauna(&[
+        "experiment",
+        "table1",
+        "--set",
+        "synth",
+        "--poses",
+        "2",
+        "--views",
+        "1",
+        "--clicks",
+        "20",
+        "--target-tets",
+        "200",
+        "--steps",
+        "2",
+        "--max-iter",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let table = json(&out.join("table1.json"));
+    let rows = table["rows"].as_array().unwrap();
+    let methods: Vec<&str> = rows.iter().map(|r| r["method"].as_str().unwrap()).collect();
+    assert_eq!(methods, ["template", "unbounded", "uniform", "proposed"]);
+    for row in rows {
+        assert_eq!(row["images"].as_array().unwrap().len(), 2, "{row}");
+        for metric in ["mean_distance", "stretch", "edge", "area", "angle"] {
+            let value = row["mean"][metric].as_f64().unwrap();
+            assert!(
+                value.is_finite() && value >= 0.0,
+                "{metric} = {value} in {row}"
+            );
+        }
+    }
+    let printed = String::from_utf8_lossy(&o.stdout);
+    for method in methods {
+        assert!(printed.contains(method), "{printed}");
+    }
+    // What it wrote is what `fauna eval` reads.
+    let o = fauna(&[
+        "eval",
+        "--pred",
+        out.join("proposed").to_str().unwrap(),
+        "--gt",
+        out.join("gt").to_str().unwrap(),
+        "--map",
+        out.join("gt_map.json").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+
+    let o = fauna(&["experiment", "table1", "--set", "synth", "--clicks", "10"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("number of parts"), "{}", stderr(&o));
+}

@@ -6,6 +6,7 @@ mod bench_compare;
 #[cfg(feature = "service")]
 mod bench_serve;
 mod eval;
+mod experiment;
 mod fit;
 #[cfg(feature = "service")]
 mod serve;
@@ -44,6 +45,9 @@ enum Command {
     /// The Table-1 metrics (§6) of predicted meshes against vertex-aligned
     /// ground truth, per image and averaged.
     Eval(eval::EvalArgs),
+    /// The paper's experiments: `table1` (§6, the quantitative evaluation).
+    #[command(subcommand)]
+    Experiment(experiment::ExperimentCommand),
     /// Measure fauna's stages and print the figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -163,6 +167,7 @@ pub fn run() -> ExitCode {
         Command::Fit(args) => fit::run(&args).map(|_| ()),
         Command::Demo(args) => demo(&args),
         Command::Eval(args) => eval::run(&args),
+        Command::Experiment(command) => experiment::run(command),
         Command::Bench(command) => bench::run(command),
         #[cfg(feature = "service")]
         Command::Serve(args) => serve::run(&args),

@@ -1,0 +1,362 @@
+//! The quantitative evaluation of §6 (Table 1; DESIGN.md §3.7; issue 6):
+//! random weak-perspective views of vertex-aligned ground-truth poses, clicks
+//! spread over a k-means split of the template into parts, and the
+//! `unbounded`, `uniform` and `proposed` fits of the same images scored by
+//! [`crate::eval`] against the poses they show.
+
+use crate::annotations::{self, Annotations};
+use crate::eval::{evaluate, EvalError, Metrics};
+use crate::fit::{fit, solver_for, FitError, FitJob, FitParams, FitResult, Mode};
+use crate::mesh::{SurfaceMesh, Vec3};
+use crate::prepare::PreparedTemplate;
+use crate::solve::{SolveError, SolverKind};
+use crate::synth::{generate, views, SynthError, SynthParams};
+use rand::rngs::ChaCha8Rng;
+use rand::seq::index;
+use rand::{Rng, RngExt, SeedableRng};
+use serde::Serialize;
+use std::sync::atomic::AtomicBool;
+use thiserror::Error;
+
+/// The methods of Table 1, in its row order.
+pub const METHODS: [Mode; 3] = [Mode::Unbounded, Mode::Uniform, Mode::Proposed];
+
+/// A template and vertex-aligned ground-truth poses of it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseSet {
+    pub template: SurfaceMesh,
+    /// (name, posed mesh), in the template's vertex order.
+    pub poses: Vec<(String, SurfaceMesh)>,
+}
+
+impl PoseSet {
+    /// The procedural quadruped and `poses` random poses of it (`pose-00`, …).
+    pub fn synthetic(poses: usize, seed: u64) -> Result<PoseSet, SynthError> {
+        let data = generate(&SynthParams {
+            seed,
+            images: poses,
+            clicks: annotations::MIN_CLICKS,
+            ..SynthParams::default()
+        })?;
+        Ok(PoseSet {
+            template: data.template.mesh,
+            poses: data.poses.into_iter().map(|p| (p.name, p.mesh)).collect(),
+        })
+    }
+
+    /// Every pose must have the template's vertex count.
+    pub fn check(&self) -> Result<(), ExperimentError> {
+        if self.poses.is_empty() {
+            return Err(ExperimentError::Protocol("the set has no poses".into()));
+        }
+        let n = self.template.positions.len();
+        match self.poses.iter().find(|(_, p)| p.positions.len() != n) {
+            Some((name, p)) => Err(ExperimentError::Protocol(format!(
+                "pose {name} has {} vertices but the template has {n}: the poses must be vertex-aligned",
+                p.positions.len()
+            ))),
+            None => Ok(()),
+        }
+    }
+}
+
+/// How the synthetic views are made (§6: 2 views per pose, 35 clicks, 15 parts).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Protocol {
+    pub views: usize,
+    pub clicks: usize,
+    pub parts: usize,
+    pub seed: u64,
+}
+
+impl Default for Protocol {
+    fn default() -> Protocol {
+        Protocol {
+            views: 2,
+            clicks: 35,
+            parts: 15,
+            seed: 1,
+        }
+    }
+}
+
+/// The annotated views of a [`PoseSet`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Views {
+    pub annotations: Annotations,
+    /// The pose (index into [`PoseSet::poses`]) of every image.
+    pub image_poses: Vec<usize>,
+    /// The part of every template vertex.
+    pub parts: Vec<usize>,
+}
+
+#[derive(Debug, Error)]
+pub enum ExperimentError {
+    #[error("invalid protocol: {0}")]
+    Protocol(String),
+    #[error(transparent)]
+    Synth(#[from] SynthError),
+    #[error("{mode}: {source}")]
+    Fit { mode: Mode, source: FitError },
+    #[error(transparent)]
+    Solver(#[from] SolveError),
+    #[error("evaluating image {image}: {source}")]
+    Eval { image: String, source: EvalError },
+}
+
+const PART_STREAM: u64 = 1;
+const VIEW_STREAM: u64 = 2;
+
+fn stream(seed: u64, purpose: u64, index: usize) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream((purpose << 32) | index as u64);
+    rng
+}
+
+/// `protocol.views` random views of every pose (image `img-PP-V`), each
+/// with `protocol.clicks` clicks on distinct vertices, at least one in each
+/// of the template's `protocol.parts` k-means parts. Deterministic.
+pub fn make_views(set: &PoseSet, protocol: &Protocol) -> Result<Views, ExperimentError> {
+    set.check()?;
+    let n = set.template.positions.len();
+    let fail = |m: String| Err(ExperimentError::Protocol(m));
+    if protocol.views == 0 {
+        return fail("at least one view per pose".into());
+    }
+    if protocol.parts == 0 || protocol.parts > n {
+        return fail(format!(
+            "parts must be between 1 and the template's {n} vertices"
+        ));
+    }
+    if protocol.clicks < protocol.parts.max(annotations::MIN_CLICKS) || protocol.clicks > n {
+        return fail(format!(
+            "clicks must be at least the number of parts ({}) and {} and at most the template's {n} vertices, not {}",
+            protocol.parts,
+            annotations::MIN_CLICKS,
+            protocol.clicks
+        ));
+    }
+    let parts = kmeans(
+        &set.template.positions,
+        protocol.parts,
+        &mut stream(protocol.seed, PART_STREAM, 0),
+    );
+    let noise = rand_distr::Normal::new(0.0, 0.0).expect("zero noise");
+    let (mut images, mut image_poses) = (Vec::new(), Vec::new());
+    for (p, (_, posed)) in set.poses.iter().enumerate() {
+        for v in 0..protocol.views {
+            let rng = &mut stream(protocol.seed, VIEW_STREAM, p * protocol.views + v);
+            let camera = views::random_view(posed, rng);
+            let clicked = part_clicks(&parts, protocol.parts, protocol.clicks, rng);
+            let id = format!("img-{p:02}-{v}");
+            images.push(views::annotated_view(id, posed, camera, &clicked, &noise, rng).0);
+            image_poses.push(p);
+        }
+    }
+    Ok(Views {
+        annotations: Annotations {
+            version: annotations::VERSION,
+            images,
+        },
+        image_poses,
+        parts,
+    })
+}
+
+/// `count` distinct vertices: one uniformly in each of the `k` parts, the
+/// rest uniformly among the remaining vertices.
+fn part_clicks(parts: &[usize], k: usize, count: usize, rng: &mut impl Rng) -> Vec<u32> {
+    let mut chosen: Vec<u32> = (0..k)
+        .filter_map(|part| {
+            let members: Vec<u32> = (0..parts.len() as u32)
+                .filter(|&v| parts[v as usize] == part)
+                .collect();
+            (!members.is_empty()).then(|| members[rng.random_range(0..members.len())])
+        })
+        .collect();
+    let rest: Vec<u32> = (0..parts.len() as u32)
+        .filter(|v| !chosen.contains(v))
+        .collect();
+    let extra = count.saturating_sub(chosen.len()).min(rest.len());
+    chosen.extend(
+        index::sample(rng, rest.len(), extra)
+            .iter()
+            .map(|i| rest[i]),
+    );
+    chosen
+}
+
+/// Lloyd's k-means of `points` into `k` clusters from a k-means++ start;
+/// returns the cluster of every point. Every cluster is non-empty when the
+/// points have at least `k` distinct positions.
+pub fn kmeans(points: &[Vec3], k: usize, rng: &mut impl Rng) -> Vec<usize> {
+    let mut centres = vec![points[rng.random_range(0..points.len())]];
+    let nearest = |centres: &[Vec3], p: &Vec3| {
+        centres
+            .iter()
+            .enumerate()
+            .map(|(c, x)| (c, (p - x).norm_squared()))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .expect("at least one centre")
+    };
+    while centres.len() < k {
+        let weights: Vec<f64> = points.iter().map(|p| nearest(&centres, p).1).collect();
+        let total: f64 = weights.iter().sum();
+        let mut pick = rng.random_range(0.0..1.0) * total;
+        let next = weights
+            .iter()
+            .position(|&w| {
+                pick -= w;
+                pick < 0.0 && w > 0.0
+            })
+            .unwrap_or_else(|| rng.random_range(0..points.len()));
+        centres.push(points[next]);
+    }
+    let mut labels = vec![0; points.len()];
+    for _ in 0..100 {
+        let next: Vec<usize> = points.iter().map(|p| nearest(&centres, p).0).collect();
+        let (mut sum, mut count) = (vec![Vec3::zeros(); k], vec![0usize; k]);
+        for (p, &c) in points.iter().zip(&next) {
+            sum[c] += p;
+            count[c] += 1;
+        }
+        for c in 0..k {
+            if count[c] > 0 {
+                centres[c] = sum[c] / count[c] as f64;
+            }
+        }
+        if next == labels {
+            break;
+        }
+        labels = next;
+    }
+    labels
+}
+
+/// One row of Table 1.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Row {
+    /// `template` (the undeformed template) or a mode's name.
+    pub method: String,
+    /// The mean over images.
+    pub mean: Metrics,
+    /// Per image, in annotation order.
+    pub images: Vec<Metrics>,
+    /// The fit's wall time (0 for the template).
+    pub seconds: f64,
+}
+
+/// Table 1: the undeformed template and every method of [`METHODS`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Table1 {
+    pub protocol: Protocol,
+    pub images: usize,
+    pub surface_vertices: usize,
+    pub tets: usize,
+    pub solver: String,
+    pub rows: Vec<Row>,
+}
+
+/// Fits `views` with every method of [`METHODS`] on `template` (prepared from
+/// `set.template`) and scores each image against its pose; `on_fit` sees
+/// every fit as it finishes.
+pub fn table1(
+    set: &PoseSet,
+    views: &Views,
+    protocol: &Protocol,
+    template: &PreparedTemplate,
+    params: &FitParams,
+    solver: SolverKind,
+    on_fit: &mut dyn FnMut(&FitResult, &str),
+) -> Result<Table1, ExperimentError> {
+    let ids: Vec<&str> = views
+        .annotations
+        .images
+        .iter()
+        .map(|i| i.id.as_str())
+        .collect();
+    if ids.is_empty() {
+        return Err(ExperimentError::Protocol("no images".into()));
+    }
+    let score = |surfaces: Vec<&[Vec3]>| -> Result<Vec<Metrics>, ExperimentError> {
+        surfaces
+            .into_iter()
+            .zip(&views.image_poses)
+            .zip(&ids)
+            .map(|((surface, &pose), id)| {
+                evaluate(surface, &set.poses[pose].1).map_err(|source| ExperimentError::Eval {
+                    image: id.to_string(),
+                    source,
+                })
+            })
+            .collect()
+    };
+    let row = |method: &str, images: Vec<Metrics>, seconds: f64| Row {
+        method: method.into(),
+        mean: Metrics::mean(&images).expect("checked: at least one image"),
+        images,
+        seconds,
+    };
+    let undeformed = score(vec![&template.surface.positions[..]; ids.len()])?;
+    let mut rows = vec![row("template", undeformed, 0.0)];
+    for mode in METHODS {
+        let (mut fitter, name) = solver_for(mode, solver)?;
+        let job = FitJob {
+            template,
+            annotations: &views.annotations,
+            mode,
+            prior: None,
+            params,
+        };
+        let result = fit(&job, fitter.as_mut(), &mut |_| {}, &AtomicBool::new(false))
+            .map_err(|source| ExperimentError::Fit { mode, source })?;
+        on_fit(&result, name);
+        let images = score(result.images.iter().map(|i| &i.surface[..]).collect())?;
+        rows.push(row(mode.name(), images, result.seconds));
+    }
+    Ok(Table1 {
+        protocol: *protocol,
+        images: ids.len(),
+        surface_vertices: template.surface.positions.len(),
+        tets: template.tets.tets.len(),
+        solver: solver.name().into(),
+        rows,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kmeans_separates_clusters_and_clicks_cover_every_part() {
+        let mut points = Vec::new();
+        for c in 0..4 {
+            for i in 0..25 {
+                let t = i as f64 / 25.0;
+                points.push(Vec3::new(10.0 * c as f64 + t, t * t, 0.0));
+            }
+        }
+        let labels = kmeans(&points, 4, &mut ChaCha8Rng::seed_from_u64(5));
+        for c in 0..4 {
+            let block = &labels[25 * c..25 * (c + 1)];
+            assert!(
+                block.iter().all(|&l| l == block[0]),
+                "cluster {c}: {block:?}"
+            );
+        }
+        let mut distinct = labels.clone();
+        distinct.sort_unstable();
+        distinct.dedup();
+        assert_eq!(distinct.len(), 4);
+        let clicks = part_clicks(&labels, 4, 10, &mut ChaCha8Rng::seed_from_u64(6));
+        assert_eq!(clicks.len(), 10);
+        for part in 0..4 {
+            assert!(clicks.iter().any(|&v| labels[v as usize] == part));
+        }
+        let mut unique = clicks.clone();
+        unique.sort_unstable();
+        unique.dedup();
+        assert_eq!(unique.len(), 10);
+    }
+}
