@@ -459,12 +459,14 @@ fn written_glb_reads_back_and_is_valid() {
     let n = mesh.positions.len();
     let colors: Vec<[f32; 3]> = (0..n).map(|i| [i as f32 / n as f32, 0.5, 1.0]).collect();
     let stiffness: Vec<f32> = (0..n).map(|i| 0.25 * i as f32).collect();
+    let scale = serde_json::json!({"colour_scale": {"min": 0.0, "max": 1.5}});
     let dir = tempfile::tempdir().unwrap();
     for with_extras in [false, true] {
         let extras = match with_extras {
             true => GlbExtras {
                 colors: Some(&colors),
                 stiffness: Some(&stiffness),
+                mesh_extras: Some(&scale),
             },
             false => GlbExtras::default(),
         };
@@ -516,6 +518,10 @@ fn written_glb_reads_back_and_is_valid() {
             false => vec!["NORMAL", "POSITION"],
         };
         assert_eq!(names, expected);
+        let mesh_extras = gltf.document.as_json().meshes[0].extras.as_ref();
+        let mesh_extras: Option<serde_json::Value> =
+            mesh_extras.map(|raw| serde_json::from_str(raw.get()).unwrap());
+        assert_eq!(mesh_extras, with_extras.then(|| scale.clone()));
 
         let position = get("POSITION").unwrap();
         let written = floats(blob, position);
@@ -556,8 +562,8 @@ fn glb_writer_refuses_what_it_cannot_write() {
     let err = glb_bytes(
         &mesh,
         &GlbExtras {
-            colors: None,
             stiffness: Some(&short),
+            ..GlbExtras::default()
         },
     )
     .unwrap_err();

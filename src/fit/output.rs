@@ -104,22 +104,83 @@ pub fn vertex_stiffness(template: &PreparedTemplate, s: &[f64]) -> Vec<f64> {
         .collect()
 }
 
-/// The heat map of `values` on a log scale: blue (0, rigid) to red (the largest).
-pub fn heat_colors(values: &[f64]) -> Vec<[f32; 3]> {
-    const FLOOR: f64 = 1e-3;
-    let top = values.iter().copied().fold(0.0, f64::max);
-    let scale = (1.0 + top / FLOOR).ln();
-    values
+/// Added to s before taking the log of the heat map: s below it reads as rigid.
+pub const STIFFNESS_FLOOR: f64 = 1e-3;
+
+/// Moreland's "smooth cool-warm" diverging map (2009), sRGB control points at
+/// t = 0, 1/8, …, 1: blue (rigid), neutral grey, red (flexible).
+const COOL_WARM: [[u8; 3]; 9] = [
+    [59, 76, 192],
+    [98, 130, 234],
+    [141, 176, 254],
+    [184, 208, 249],
+    [221, 221, 221],
+    [245, 196, 173],
+    [244, 154, 123],
+    [222, 96, 77],
+    [180, 4, 38],
+];
+
+/// The colour of t ∈ [0, 1] on [`COOL_WARM`], as linear RGB (glTF `COLOR_0`):
+/// interpolated in sRGB, then linearised.
+pub fn cool_warm(t: f64) -> [f32; 3] {
+    let x = t.clamp(0.0, 1.0) * (COOL_WARM.len() - 1) as f64;
+    let k = (x.floor() as usize).min(COOL_WARM.len() - 2);
+    let f = x - k as f64;
+    let (a, b) = (COOL_WARM[k], COOL_WARM[k + 1]);
+    [0, 1, 2].map(|c| {
+        let srgb = (a[c] as f64 + f * (b[c] as f64 - a[c] as f64)) / 255.0;
+        let linear = if srgb <= 0.04045 {
+            srgb / 12.92
+        } else {
+            ((srgb + 0.055) / 1.055).powf(2.4)
+        };
+        linear as f32
+    })
+}
+
+/// The heat map of stiffness `values` (DESIGN.md §3.8, issue 6): [`cool_warm`]
+/// of log₁₀(s + [`STIFFNESS_FLOOR`]) from log₁₀ of the floor (blue, rigid) to
+/// log₁₀ of the largest value plus the floor (red); the grey midpoint is
+/// their geometric mean. Returns the colours and the scale, written as the
+/// mesh's glTF `extras` so that a viewer can draw the legend.
+pub fn heat_colors(values: &[f64]) -> (Vec<[f32; 3]>, serde_json::Value) {
+    let log = |v: f64| (v.max(0.0) + STIFFNESS_FLOOR).log10();
+    let (low, high) = (log(0.0), log(values.iter().copied().fold(0.0, f64::max)));
+    let colors = values
         .iter()
         .map(|&v| {
-            let t = if scale > 0.0 {
-                ((1.0 + v.max(0.0) / FLOOR).ln() / scale) as f32
+            let t = if high > low {
+                (log(v) - low) / (high - low)
             } else {
                 0.0
             };
-            [t, 0.15 * (1.0 - (2.0 * t - 1.0).abs()), 1.0 - t]
+            cool_warm(t)
         })
-        .collect()
+        .collect();
+    let stops: Vec<serde_json::Value> = [0.0, 0.5, 1.0]
+        .map(|t| {
+            serde_json::json!({
+                "t": t,
+                "s": 10f64.powf(low + t * (high - low)) - STIFFNESS_FLOOR,
+                "rgb": cool_warm(t),
+            })
+        })
+        .into();
+    let scale = serde_json::json!({
+        "colour_scale": {
+            "attribute": "COLOR_0",
+            "quantity": "log10(s + floor), s the per-vertex stiffness (_STIFFNESS)",
+            "map": "Moreland smooth cool-warm (diverging), linear RGB",
+            "floor": STIFFNESS_FLOOR,
+            "log10_min": low,
+            "log10_max": high,
+            "s_min": 0.0,
+            "s_max": 10f64.powf(high) - STIFFNESS_FLOOR,
+            "stops": stops,
+        }
+    });
+    (colors, scale)
 }
 
 /// Writes every artefact of `result` into `dir`; returns the files written.
@@ -131,11 +192,12 @@ pub fn write_fit(
 ) -> std::io::Result<Vec<PathBuf>> {
     let s = result.stiffness();
     let per_vertex = vertex_stiffness(template, &s);
-    let colors = heat_colors(&per_vertex);
+    let (colors, scale) = heat_colors(&per_vertex);
     let raw: Vec<f32> = per_vertex.iter().map(|&v| v as f32).collect();
     let extras = GlbExtras {
         colors: Some(&colors),
         stiffness: Some(&raw),
+        mesh_extras: Some(&scale),
     };
     let mut files: Vec<(String, Vec<u8>)> = Vec::new();
     let invalid = |e: crate::mesh::io::MeshError| {
@@ -223,5 +285,32 @@ pub fn report(template: &PreparedTemplate, result: &FitResult, solver: &str) -> 
             .iter()
             .map(|i| i.reprojection_rmse_px)
             .collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn heat_map_runs_from_blue_through_grey_to_red_on_a_log_scale() {
+        let (colors, scale) = heat_colors(&[0.0, 0.999, 0.0309, 0.5]);
+        let blue = colors[0];
+        assert!(blue[2] > blue[0] && blue[2] > blue[1], "{blue:?}");
+        let red = colors[1];
+        assert!(red[0] > red[1] && red[0] > red[2], "{red:?}");
+        // log10(0.0309 + 0.001) is halfway between log10(0.001) and log10(1): grey.
+        let grey = colors[2];
+        assert!(
+            (grey[0] - grey[2]).abs() < 0.01 && (grey[0] - grey[1]).abs() < 0.01,
+            "{grey:?}"
+        );
+        let s = &scale["colour_scale"];
+        assert!((s["log10_min"].as_f64().unwrap() + 3.0).abs() < 1e-12);
+        assert!(s["log10_max"].as_f64().unwrap().abs() < 1e-12);
+        assert!((s["s_max"].as_f64().unwrap() - 0.999).abs() < 1e-9);
+        // No stiffness at all: everything rigid blue.
+        let (flat, _) = heat_colors(&[0.0; 3]);
+        assert!(flat.iter().all(|c| *c == cool_warm(0.0)));
     }
 }

@@ -1,6 +1,7 @@
 //! GLB writer: one buffer, one mesh with one indexed triangle primitive, one
 //! node, one scene. Attributes `POSITION`, `NORMAL`, and optionally `COLOR_0`
-//! and the application-specific `_STIFFNESS`.
+//! and the application-specific `_STIFFNESS`; optionally JSON `extras` on the
+//! mesh.
 
 use super::{MeshError, MeshErrorKind};
 use crate::fsutil::write_atomic;
@@ -22,6 +23,8 @@ pub struct GlbExtras<'a> {
     pub colors: Option<&'a [[f32; 3]]>,
     /// `_STIFFNESS`, one float per vertex.
     pub stiffness: Option<&'a [f32]>,
+    /// The mesh's glTF `extras` (e.g. the colour scale of `COLOR_0`).
+    pub mesh_extras: Option<&'a serde_json::Value>,
 }
 
 /// Writes [`glb_bytes`] to `path`, atomically.
@@ -86,15 +89,25 @@ pub fn glb_bytes(mesh: &SurfaceMesh, extras: &GlbExtras) -> Result<Vec<u8>, Mesh
         );
     }
     let indices = glb.accessor(&mesh.faces, Type::Scalar, Target::ElementArrayBuffer, None);
-    glb.finish(Primitive {
-        attributes,
-        extensions: None,
-        extras: Default::default(),
-        indices: Some(indices),
-        material: None,
-        mode: Checked::Valid(Mode::Triangles),
-        targets: None,
-    })
+    let mesh_extras =
+        match extras.mesh_extras {
+            Some(value) => Some(serde_json::value::to_raw_value(value).map_err(|e| {
+                MeshError::new("<mesh>", MeshErrorKind::Io(std::io::Error::other(e)))
+            })?),
+            None => None,
+        };
+    glb.finish(
+        mesh_extras,
+        Primitive {
+            attributes,
+            extensions: None,
+            extras: Default::default(),
+            indices: Some(indices),
+            material: None,
+            mode: Checked::Valid(Mode::Triangles),
+            targets: None,
+        },
+    )
 }
 
 /// An extra must have one value per vertex.
@@ -215,7 +228,11 @@ impl GlbBuilder {
     }
 
     /// The GLB bytes of one mesh of `primitive` in a one-node scene.
-    fn finish(mut self, primitive: Primitive) -> Result<Vec<u8>, MeshError> {
+    fn finish(
+        mut self,
+        extras: gltf_json::extras::Extras,
+        primitive: Primitive,
+    ) -> Result<Vec<u8>, MeshError> {
         let fail = |message: String| {
             MeshError::new("<mesh>", MeshErrorKind::Io(std::io::Error::other(message)))
         };
@@ -231,7 +248,7 @@ impl GlbBuilder {
         });
         let mesh = self.root.push(Mesh {
             extensions: None,
-            extras: Default::default(),
+            extras,
             primitives: vec![primitive],
             weights: None,
         });
