@@ -19,6 +19,7 @@
 //! - [`fit`]: Algorithm 1, the modes and schedules, and the fit's artefacts;
 //! - [`eval`]: the Table-1 metrics against vertex-aligned ground truth (§6);
 //! - [`experiment`]: the synthetic-view protocol of §6 and Table 1;
+//! - [`render`]: a small software rasteriser for pictures of fits;
 //! - [`service`] (feature `service`): `fauna serve`, the HTTP API and job
 //!   queue around [`fit`].
 //!
@@ -33,6 +34,7 @@ pub mod fit;
 pub mod fsutil;
 pub mod mesh;
 pub mod prepare;
+pub mod render;
 #[cfg(feature = "service")]
 pub mod service;
 pub mod solve;

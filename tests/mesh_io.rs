@@ -479,6 +479,7 @@ fn written_glb_reads_back_and_is_valid() {
         let back = read_mesh(&path, &ReadOptions::default()).unwrap();
         assert_eq!(back.mesh.faces, mesh.faces);
         assert_eq!(back.source_to_vertex, Some((0..n as u32).collect()));
+        assert_eq!(back.colors, with_extras.then(|| colors.clone()));
         for (a, b) in back.mesh.positions.iter().zip(&mesh.positions) {
             assert!((a - b).norm() <= 1e-6 * b.norm(), "{a} vs {b}");
         }

@@ -8,6 +8,7 @@ mod bench_serve;
 mod eval;
 mod experiment;
 mod fit;
+mod render;
 #[cfg(feature = "service")]
 mod serve;
 
@@ -48,6 +49,9 @@ enum Command {
     /// The paper's experiments: `table1` (§6, the quantitative evaluation).
     #[command(subcommand)]
     Experiment(experiment::ExperimentCommand),
+    /// Render meshes with their vertex colours (e.g. a fit's stiffness.glb)
+    /// to a PNG, side by side.
+    Render(render::RenderArgs),
     /// Measure fauna's stages and print the figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -168,6 +172,7 @@ pub fn run() -> ExitCode {
         Command::Demo(args) => demo(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Experiment(command) => experiment::run(command),
+        Command::Render(args) => render::run(&args),
         Command::Bench(command) => bench::run(command),
         #[cfg(feature = "service")]
         Command::Serve(args) => serve::run(&args),

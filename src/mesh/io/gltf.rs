@@ -7,7 +7,8 @@
 //! ignored (the rest pose is read). Vertices are welded by exact transformed
 //! position, so glTF seams (points split for normals or UVs) become one
 //! vertex. Only float `POSITION`s are read (no `KHR_mesh_quantization`), and
-//! sparse accessors are not supported.
+//! sparse accessors are not supported. Float `COLOR_0` (RGB or RGBA; the
+//! first colour of a welded vertex) is read when every primitive has it.
 
 use super::{MeshErrorKind, Parsed};
 use crate::mesh::validate::MeshWarning;
@@ -42,6 +43,7 @@ pub(super) fn parse(bytes: &[u8]) -> Result<Parsed, MeshErrorKind> {
     let mut source_to_vertex = Vec::new();
     let mut warnings = Vec::new();
     let mut welded: HashMap<[u64; 3], u32> = HashMap::new();
+    let mut colors = Some(Vec::new());
     for (world, mesh) in mesh_instances(doc)? {
         let flips = world.fixed_view::<3, 3>(0, 0).determinant() < 0.0;
         for primitive in mesh.primitives() {
@@ -61,6 +63,13 @@ pub(super) fn parse(bytes: &[u8]) -> Result<Parsed, MeshErrorKind> {
                 .get(&Semantic::Positions)
                 .ok_or_else(|| MeshErrorKind::malformed(format!("{at} has no POSITION")))?;
             let local = read_positions(&accessor, &mut buffers)?;
+            let local_colors = match primitive.get(&Semantic::Colors(0)) {
+                Some(accessor) => read_colors(&accessor, &mut buffers)?,
+                None => None,
+            };
+            if local_colors.as_ref().is_none_or(|c| c.len() != local.len()) {
+                colors = None;
+            }
             let indices = match primitive.indices() {
                 Some(accessor) => read_indices(&accessor, &mut buffers)?,
                 None => (0..local.len() as u32).collect(),
@@ -79,7 +88,7 @@ pub(super) fn parse(bytes: &[u8]) -> Result<Parsed, MeshErrorKind> {
             }
 
             let base = source_to_vertex.len();
-            for p in local {
+            for (i, p) in local.into_iter().enumerate() {
                 let p = world * Vector4::new(p[0].into(), p[1].into(), p[2].into(), 1.0);
                 let p = Vec3::new(p.x, p.y, p.z);
                 let vertex = source_to_vertex.len();
@@ -98,6 +107,9 @@ pub(super) fn parse(bytes: &[u8]) -> Result<Parsed, MeshErrorKind> {
                 let key = [p.x, p.y, p.z].map(|c| (c + 0.0).to_bits());
                 let id = *welded.entry(key).or_insert_with(|| {
                     positions.push(p);
+                    if let (Some(all), Some(these)) = (&mut colors, &local_colors) {
+                        all.push(these[i]);
+                    }
                     positions.len() as u32 - 1
                 });
                 source_to_vertex.push(id);
@@ -108,9 +120,11 @@ pub(super) fn parse(bytes: &[u8]) -> Result<Parsed, MeshErrorKind> {
             }
         }
     }
+    let colors = colors.filter(|c| c.len() == positions.len());
     Ok(Parsed {
         mesh: SurfaceMesh::new(positions, faces),
         source_to_vertex: Some(source_to_vertex),
+        colors,
         warnings,
     })
 }
@@ -312,6 +326,11 @@ fn decode<T>(
         .collect())
 }
 
+/// The little-endian f32 at byte `i` of `b`.
+fn f32_at(b: &[u8], i: usize) -> f32 {
+    f32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]])
+}
+
 fn read_positions(
     accessor: &Accessor,
     buffers: &mut Buffers,
@@ -324,10 +343,28 @@ fn read_positions(
             accessor.dimensions()
         )));
     }
-    let f32_at = |b: &[u8], i: usize| f32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
     decode(accessor, buffers, 12, |b| {
         [f32_at(b, 0), f32_at(b, 4), f32_at(b, 8)]
     })
+}
+
+/// Float RGB or RGBA colours as RGB; `None` for other encodings.
+fn read_colors(
+    accessor: &Accessor,
+    buffers: &mut Buffers,
+) -> Result<Option<Vec<[f32; 3]>>, MeshErrorKind> {
+    let size = match accessor.dimensions() {
+        Dimensions::Vec3 => 12,
+        Dimensions::Vec4 => 16,
+        _ => return Ok(None),
+    };
+    if accessor.data_type() != DataType::F32 {
+        return Ok(None);
+    }
+    decode(accessor, buffers, size, |b| {
+        [f32_at(b, 0), f32_at(b, 4), f32_at(b, 8)]
+    })
+    .map(Some)
 }
 
 fn read_indices(accessor: &Accessor, buffers: &mut Buffers) -> Result<Vec<u32>, MeshErrorKind> {

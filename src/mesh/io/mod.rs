@@ -137,6 +137,9 @@ pub struct LoadedMesh {
     /// counted over the triangle primitives in the order the default scene's
     /// nodes are visited (depth first), and welded by exact position.
     pub source_to_vertex: Option<Vec<u32>>,
+    /// glTF `COLOR_0` (linear RGB) per vertex of `mesh`, when every primitive
+    /// read has one.
+    pub colors: Option<Vec<[f32; 3]>>,
     pub warnings: Vec<MeshWarning>,
     pub format: MeshFormat,
 }
@@ -184,6 +187,7 @@ fn check_size(size: u64, opts: &ReadOptions) -> Result<(), MeshErrorKind> {
 struct Parsed {
     mesh: SurfaceMesh,
     source_to_vertex: Option<Vec<u32>>,
+    colors: Option<Vec<[f32; 3]>>,
     warnings: Vec<MeshWarning>,
 }
 
@@ -192,6 +196,7 @@ impl From<SurfaceMesh> for Parsed {
         Parsed {
             mesh,
             source_to_vertex: None,
+            colors: None,
             warnings: Vec::new(),
         }
     }
@@ -215,6 +220,7 @@ fn load(
     let Parsed {
         mut mesh,
         mut source_to_vertex,
+        mut colors,
         mut warnings,
     } = parsed;
     let mut found = validate(&mesh).map_err(|e| e.in_file(file))?;
@@ -232,6 +238,15 @@ fn load(
             dropped_faces: mesh.faces.len() - kept.faces.len(),
             dropped_vertices: mesh.positions.len() - kept.positions.len(),
         });
+        colors = colors.map(|c| {
+            let mut kept_colors = vec![[0.0; 3]; kept.positions.len()];
+            for (old, &new) in old_to_new.iter().enumerate() {
+                if new != DROPPED_VERTEX {
+                    kept_colors[new as usize] = c[old];
+                }
+            }
+            kept_colors
+        });
         source_to_vertex = Some(match source_to_vertex {
             Some(map) => map.iter().map(|&v| old_to_new[v as usize]).collect(),
             None => old_to_new,
@@ -243,6 +258,7 @@ fn load(
     Ok(LoadedMesh {
         mesh,
         source_to_vertex,
+        colors,
         warnings,
         format,
     })
