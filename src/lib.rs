@@ -17,6 +17,9 @@
 //!   (eqn:opt_convex) and its solvers: sparse least squares (`unbounded`),
 //!   fauna's ADMM (the default) and Clarabel's SDP (feature `sdp`);
 //! - [`fit`]: Algorithm 1, the modes and schedules, and the fit's artefacts;
+//! - [`eval`]: the Table-1 metrics against vertex-aligned ground truth (§6);
+//! - [`experiment`]: the synthetic-view protocol of §6 and Table 1;
+//! - [`render`]: a small software rasteriser for pictures of fits;
 //! - [`service`] (feature `service`): `fauna serve`, the HTTP API and job
 //!   queue around [`fit`].
 //!
@@ -25,11 +28,14 @@
 
 pub mod annotations;
 pub mod camera;
+pub mod eval;
+pub mod experiment;
 pub mod fit;
 pub mod fsutil;
 pub mod mat3;
 pub mod mesh;
 pub mod prepare;
+pub mod render;
 #[cfg(feature = "service")]
 pub mod service;
 pub mod solve;

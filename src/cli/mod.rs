@@ -5,7 +5,10 @@ mod bench;
 mod bench_compare;
 #[cfg(feature = "service")]
 mod bench_serve;
+mod eval;
+mod experiment;
 mod fit;
+mod render;
 #[cfg(feature = "service")]
 mod serve;
 
@@ -40,6 +43,15 @@ enum Command {
     Fit(fit::FitArgs),
     /// Run the main job on the built-in synthetic animal: `synth`, then `fit`.
     Demo(DemoArgs),
+    /// The Table-1 metrics (§6) of predicted meshes against vertex-aligned
+    /// ground truth, per image and averaged.
+    Eval(eval::EvalArgs),
+    /// The paper's experiments: `table1` (§6, the quantitative evaluation).
+    #[command(subcommand)]
+    Experiment(experiment::ExperimentCommand),
+    /// Render meshes with their vertex colours (e.g. a fit's stiffness.glb)
+    /// to a PNG, side by side.
+    Render(render::RenderArgs),
     /// Measure fauna's stages and print the figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -158,6 +170,9 @@ pub fn run() -> ExitCode {
         Command::Prepare(args) => run_prepare(&args.template, &args.out, &args.options).map(|_| ()),
         Command::Fit(args) => fit::run(&args).map(|_| ()),
         Command::Demo(args) => demo(&args),
+        Command::Eval(args) => eval::run(&args),
+        Command::Experiment(command) => experiment::run(command),
+        Command::Render(args) => render::run(&args),
         Command::Bench(command) => bench::run(command),
         #[cfg(feature = "service")]
         Command::Serve(args) => serve::run(&args),
