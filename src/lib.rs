@@ -5,6 +5,7 @@
 //! follow the paper:
 //!
 //! - [`mesh`]: the template surface **S** (§3): I/O, validation, geometry queries;
+//! - [`mat3`]: 3×3 symmetric eigen and SVD by Jacobi rotations;
 //! - [`tet`]: the auxiliary tetrahedral mesh **M** = (V, T), the linear MLS
 //!   embedding x = Vα (§3.1) and the deformation gradients A_j(U) with the
 //!   ARAP energy (eqn:ARAP);
