@@ -121,7 +121,7 @@ const COOL_WARM: [[u8; 3]; 9] = [
     [180, 4, 38],
 ];
 
-/// The colour of t ∈ [0, 1] on [`COOL_WARM`], as linear RGB (glTF `COLOR_0`):
+/// The colour of t ∈ [0, 1] on `COOL_WARM`, as linear RGB (glTF `COLOR_0`):
 /// interpolated in sRGB, then linearised.
 pub fn cool_warm(t: f64) -> [f32; 3] {
     let x = t.clamp(0.0, 1.0) * (COOL_WARM.len() - 1) as f64;

@@ -6,7 +6,7 @@
 //! κ Σⱼ wⱼ ‖A_j(U) − T_j‖²_F + λ Σₖ ‖M U α_k + t − p_k‖² + (v · u_pin − d)²,
 //!
 //! i.e. H x = b with H = κ (Gᵀ W G) ⊗ I₃ + λ Σₖ (α_k α_kᵀ) ⊗ (MᵀM) + e e ⊗ v vᵀ
-//! and x[3k + r] = U[k][r]. With κ = 1 and T = R it is the unbounded problem;
+//! and `x[3k + r] = U[k][r]`. With κ = 1 and T = R it is the unbounded problem;
 //! the ADMM U-step uses κ = 1 + ρ and T = (R + ρ B) / (1 + ρ). H depends on
 //! the camera, λ and κ only, so it is factored once (sparse Cholesky with a
 //! fill-reducing ordering, faer) and reused for every right-hand side.

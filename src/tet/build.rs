@@ -24,7 +24,7 @@
 //!    or bridges in a thin part) get one vertex moved by a fraction of its
 //!    spacing (along the surface for a surface sample) and the Delaunay
 //!    redone; a move is kept only if its vertex ends up in fewer stuck
-//!    slivers. What is still stuck after [`SLIVER_ROUNDS`] is removed, and
+//!    slivers. What is still stuck after `SLIVER_ROUNDS` is removed, and
 //!    the largest face-connected component kept; if that cut a part off, the
 //!    build is retried with other jitter (as the authors' pipeline retried
 //!    its mesher).
