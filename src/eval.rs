@@ -8,6 +8,7 @@
 //! ([`triangle_distortion`]) after rescaling it to the ground truth's total
 //! area.
 
+use crate::mat3::Svd3;
 use crate::mesh::{Aabb, SurfaceMesh, Vec3};
 use nalgebra::{Matrix2, Matrix3};
 use serde::{Deserialize, Serialize};
@@ -84,14 +85,11 @@ pub fn similarity_align(source: &[Vec3], target: &[Vec3]) -> Result<Vec<Vec3>, E
     if spread <= 0.0 {
         return Err(EvalError::DegeneratePrediction("all vertices coincide"));
     }
-    let svd = covariance.svd(true, true);
-    let (u, v_t) = (svd.u.expect("computed"), svd.v_t.expect("computed"));
-    let mut sign = Matrix3::identity();
-    if (u * v_t).determinant() < 0.0 {
-        sign[(2, 2)] = -1.0;
-    }
-    let rotation = u * sign * v_t;
-    let scale = (Matrix3::from_diagonal(&svd.singular_values) * sign).trace() / spread;
+    // the signed SVD's U Vᵀ is the best proper rotation, Σ σ (σ₃ < 0 for a
+    // reflection) the trace of Umeyama's D S
+    let svd = Svd3::signed(&covariance);
+    let rotation = svd.u * svd.v.transpose();
+    let scale = svd.sigma.sum() / spread;
     Ok(source
         .iter()
         .map(|x| my + scale * (rotation * (x - mx)))
