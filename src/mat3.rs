@@ -64,14 +64,7 @@ fn rotate(m: &mut Matrix3<f64>, v: &mut Matrix3<f64>, p: usize, q: usize, r: usi
         m[(q, p)] = 0.0;
         return;
     }
-    let theta = (aqq - app) / (2.0 * apq);
-    let t = if theta.abs() > 1e150 {
-        0.5 / theta
-    } else {
-        theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt())
-    };
-    let c = 1.0 / (t * t + 1.0).sqrt();
-    let s = t * c;
+    let (t, c, s) = plane_rotation((aqq - app) / (2.0 * apq));
     m[(p, p)] = app - t * apq;
     m[(q, q)] = aqq + t * apq;
     m[(p, q)] = 0.0;
@@ -86,6 +79,18 @@ fn rotate(m: &mut Matrix3<f64>, v: &mut Matrix3<f64>, p: usize, q: usize, r: usi
         v[(k, p)] = c * vkp - s * vkq;
         v[(k, q)] = s * vkp + c * vkq;
     }
+}
+
+/// The Jacobi rotation for cot 2φ = `theta`: (t, c, s) = (tan φ, cos φ,
+/// sin φ) with |φ| ≤ π/4, t the smaller root of t² + 2θt − 1 = 0.
+fn plane_rotation(theta: f64) -> (f64, f64, f64) {
+    let t = if theta.abs() > 1e150 {
+        0.5 / theta
+    } else {
+        theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt())
+    };
+    let c = 1.0 / (t * t + 1.0).sqrt();
+    (t, c, t * c)
 }
 
 /// X = U diag(σ) Vᵀ with U and V rotations and σ₁ ≥ σ₂ ≥ |σ₃|, where σ₃ < 0
@@ -113,14 +118,7 @@ impl Svd3 {
                     continue;
                 }
                 rotated = true;
-                let zeta = (beta - alpha) / (2.0 * gamma);
-                let t = if zeta.abs() > 1e150 {
-                    0.5 / zeta
-                } else {
-                    zeta.signum() / (zeta.abs() + (zeta * zeta + 1.0).sqrt())
-                };
-                let c = 1.0 / (t * t + 1.0).sqrt();
-                let s = t * c;
+                let (_, c, s) = plane_rotation((beta - alpha) / (2.0 * gamma));
                 for m in [&mut b, &mut v] {
                     for k in 0..3 {
                         let (mp, mq) = (m[(k, p)], m[(k, q)]);

@@ -10,6 +10,7 @@ use fauna::fit::{FitParams, FitResult};
 use fauna::mesh::io::{read_mesh, write_obj, ReadOptions};
 use fauna::prepare::{prepare, PrepareParams};
 use fauna::solve::SolverKind;
+use fauna::synth::gt_map_json;
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, Subcommand)]
@@ -206,14 +207,11 @@ fn write_views(out: &Path, set: &PoseSet, views: &Views) -> Result<()> {
         "annotations.json",
         serde_json::to_value(&views.annotations)?,
     )?;
-    let map: serde_json::Map<String, serde_json::Value> = views
-        .annotations
-        .images
-        .iter()
-        .zip(&views.image_poses)
-        .map(|(image, &p)| (image.id.clone(), set.poses[p].0.clone().into()))
-        .collect();
-    json("gt_map.json", map.into())?;
+    let names: Vec<&str> = set.poses.iter().map(|(name, _)| name.as_str()).collect();
+    json(
+        "gt_map.json",
+        gt_map_json(&views.annotations, &views.image_poses, &names),
+    )?;
     json(
         "parts.json",
         serde_json::json!({ "vertex_parts": views.parts }),

@@ -362,7 +362,7 @@ pub fn fit(
         let (floor, loosest) = (0.1 * params.tolerance, 10.0 * params.tolerance);
         let mut accuracy = loosest;
         let outer = params.max_iter.max(1);
-        for iteration in 0..outer {
+        for _ in 0..outer {
             if cancel.load(Ordering::Relaxed) {
                 return Err(FitError::Cancelled);
             }
@@ -382,7 +382,7 @@ pub fn fit(
                 bounds: stage.clone(),
             };
             let current: Vec<Vec<Vec3>> = states.iter().map(|s| s.vertices.clone()).collect();
-            if iteration + 1 == outer {
+            if iterations == outer {
                 accuracy = floor;
             }
             solver.relax_to(accuracy);

@@ -264,19 +264,32 @@ pub fn write_dataset(dir: &Path, data: &SynthDataset) -> anyhow::Result<Vec<Path
         record(dir.join("annotations.json")),
         serde_json::to_value(&data.annotations)?,
     )?;
-    let gt_map: serde_json::Map<String, serde_json::Value> = data
-        .annotations
-        .images
-        .iter()
-        .zip(&data.image_poses)
-        .map(|(image, &p)| (image.id.clone(), data.poses[p].name.clone().into()))
-        .collect();
-    json(record(dir.join("gt_map.json")), gt_map.into())?;
+    let names: Vec<&str> = data.poses.iter().map(|p| p.name.as_str()).collect();
+    json(
+        record(dir.join("gt_map.json")),
+        gt_map_json(&data.annotations, &data.image_poses, &names),
+    )?;
     json(
         record(dir.join("cameras_gt.json")),
         serde_json::to_value(&data.cameras)?,
     )?;
     Ok(written)
+}
+
+/// `gt_map.json`: image id → the name of the pose it shows, for images in
+/// `annotations` order showing `poses[image_poses[k]]`.
+pub fn gt_map_json(
+    annotations: &Annotations,
+    image_poses: &[usize],
+    poses: &[&str],
+) -> serde_json::Value {
+    let map: serde_json::Map<String, serde_json::Value> = annotations
+        .images
+        .iter()
+        .zip(image_poses)
+        .map(|(image, &p)| (image.id.clone(), poses[p].into()))
+        .collect();
+    map.into()
 }
 
 /// `joints.json`: the axes and, per joint, its name, parent, rest position
