@@ -11,7 +11,7 @@ use fauna::solve::unbounded::LeastSquaresSolver;
 use fauna::solve::ConvexSolver;
 use fauna::synth::views::look_at;
 use fauna::synth::{generate, SynthDataset, SynthParams};
-use nalgebra::Rotation3;
+use nalgebra::{Rotation3, UnitQuaternion};
 use std::sync::atomic::AtomicBool;
 use std::sync::OnceLock;
 
@@ -364,12 +364,32 @@ mod bounded {
 
     const FINE_TETS: usize = 1000;
 
+    /// The joints [`learned_stiffness_goes_to_the_joints`] bends; the other 18
+    /// stay rigid. (With all 24 bent, 42% of the surface blends and even the
+    /// ground truth needs only ~1.6× more distortion at the joints than
+    /// elsewhere: EXPERIMENTS.md, "Where the learned stiffness goes".)
+    const ARTICULATED: [&str; 6] = ["neck", "head", "elbow_l", "elbow_r", "knee_l", "knee_r"];
+
     #[test]
-    #[ignore = "fails: with admm at 1,000 tets and 6 poses the joints' mean s is 1.6–1.8× the rest's, not 3× (measured with the default η schedule, 4× η, and λ = 1); see the closing note of issue 3"]
     fn learned_stiffness_goes_to_the_joints() {
         let (data, _) = dataset();
         let template = fine_template();
-        let posed: Vec<SurfaceMesh> = data.poses.iter().take(6).map(|p| p.mesh.clone()).collect();
+        let skeleton = &data.template.skeleton;
+        let bends = |name: &str| ARTICULATED.contains(&name);
+        let posed: Vec<SurfaceMesh> = data
+            .poses
+            .iter()
+            .take(6)
+            .map(|p| {
+                let mut pose = p.pose.clone();
+                for (rotation, joint) in pose.rotations.iter_mut().zip(&skeleton.joints) {
+                    if !bends(&joint.name) {
+                        *rotation = UnitQuaternion::identity();
+                    }
+                }
+                pose.skin(skeleton, &data.template.weights, &data.template.mesh)
+            })
+            .collect();
         let (result, _) = run(
             &template,
             &annotate(&posed),
@@ -380,12 +400,14 @@ mod bounded {
         )
         .unwrap();
         // a tet is at a joint when its centroid's nearest template vertex is
-        // within a joint's influence (joints.json)
+        // within a bent joint's influence (joints.json)
         let joints = fauna::synth::joints_json(&data.template);
         let mut at_joint = vec![false; data.template.mesh.positions.len()];
         for joint in joints["joints"].as_array().unwrap() {
-            for v in joint["influence"].as_array().unwrap() {
-                at_joint[v.as_u64().unwrap() as usize] = true;
+            if bends(joint["name"].as_str().unwrap()) {
+                for v in joint["influence"].as_array().unwrap() {
+                    at_joint[v.as_u64().unwrap() as usize] = true;
+                }
             }
         }
         let grid = fauna::spatial::PointGrid::from_points(&data.template.mesh.positions, 0.05);
