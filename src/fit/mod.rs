@@ -356,9 +356,11 @@ pub fn fit(
         let mut iterations = 0;
         let mut step_statuses: Vec<String> = Vec::new();
         // Inexact solves: a step starts loose and asks each solve for a tenth
-        // of the change the last outer iteration made, down to a tenth of
-        // the outer tolerance; it ends only after a solve at that floor
-        // (converged, or its last outer iteration).
+        // of the change the last outer iteration made, never looser than
+        // the solve before (a tight solve after a loose one mostly undoes
+        // the loose one's error, which looks like progress), down to a
+        // tenth of the outer tolerance; it ends only after a solve at that
+        // floor (converged, or its last outer iteration).
         let (floor, loosest) = (0.1 * params.tolerance, 10.0 * params.tolerance);
         let mut accuracy = loosest;
         let outer = params.max_iter.max(1);
@@ -414,7 +416,7 @@ pub fn fit(
                 stop_reason = "converged";
                 break;
             }
-            accuracy = (0.1 * change.min(energy_change)).clamp(floor, loosest);
+            accuracy = (0.1 * change.min(energy_change)).clamp(floor, accuracy);
         }
         for s in &step_statuses {
             if !statuses.contains(s) {
