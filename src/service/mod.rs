@@ -1,7 +1,7 @@
 //! `fauna serve`: the HTTP fitting service (DESIGN.md §4), a thin shell over
 //! the library: the API ([`api`]) stores templates, annotation sets, jobs and
 //! priors in SQLite ([`db`]) and files ([`store`]); workers ([`worker`]) claim
-//! jobs and run [`crate::fit::fit`] on blocking threads, writing exactly what
+//! jobs and run [`crate::fit::fit`] on low-priority threads ([`pool`]), writing exactly what
 //! `fauna fit` writes ([`crate::fit::output::write_fit`]).
 //!
 //! Nothing outside this module depends on it.
@@ -12,6 +12,7 @@ pub mod client;
 pub mod db;
 pub mod error;
 pub mod metrics;
+pub mod pool;
 pub mod store;
 pub mod worker;
 
@@ -84,6 +85,8 @@ pub struct AppState {
     /// Wakes idle workers when a job is queued.
     pub queue: Notify,
     pub running: Mutex<HashMap<i64, RunningFit>>,
+    /// Where the workers' fits run ([`pool::fit_pool`]).
+    pub fit_pool: rayon::ThreadPool,
     /// Becomes true when the server shuts down.
     pub shutdown: watch::Receiver<bool>,
 }
@@ -159,6 +162,7 @@ pub async fn start(config: Config) -> anyhow::Result<Server> {
         events: broadcast::channel(1024).0,
         queue: Notify::new(),
         running: Mutex::new(HashMap::new()),
+        fit_pool: pool::fit_pool().context("starting the fit threads")?,
         shutdown,
     });
     if state.config.tokens.is_none() {

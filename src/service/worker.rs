@@ -250,7 +250,7 @@ async fn attempt(
                 Err(e) => FitEnd::Failed(e.to_string()),
             }
         };
-        catch_unwind(AssertUnwindSafe(run))
+        catch_unwind(AssertUnwindSafe(|| st.fit_pool.install(run)))
             .unwrap_or_else(|p| FitEnd::Failed(format!("the fit panicked: {}", panic_message(&*p))))
     });
 
