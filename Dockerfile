@@ -17,6 +17,7 @@ COPY Cargo.toml Cargo.lock ./
 COPY src src
 COPY migrations migrations
 COPY openapi.yaml openapi.yaml
+COPY web web
 RUN cargo build --release --locked --features sdp --bin fauna \
  && cp target/release/fauna /usr/local/bin/fauna
 
