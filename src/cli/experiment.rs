@@ -2,11 +2,12 @@
 
 use super::create_dir;
 use super::eval::{metrics_header, metrics_row};
+use super::fit::MethodOptions;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use fauna::experiment::{make_views, table1, PoseSet, Protocol, Table1, Views};
 use fauna::fit::output::write_fit;
-use fauna::fit::{FitParams, FitResult};
+use fauna::fit::FitResult;
 use fauna::mesh::io::{read_mesh, write_obj, ReadOptions};
 use fauna::prepare::{prepare, PrepareParams};
 use fauna::solve::SolverKind;
@@ -48,12 +49,8 @@ pub struct Table1Args {
     /// Approximate number of tets.
     #[arg(long, default_value_t = 1500, value_parser = clap::value_parser!(u64).range(50..=200_000))]
     target_tets: u64,
-    /// Steps of every mode's schedule.
-    #[arg(long, default_value_t = FitParams::default().steps as u32, value_parser = clap::value_parser!(u32).range(1..=1000))]
-    steps: u32,
-    /// Outer iterations per step.
-    #[arg(long, default_value_t = FitParams::default().max_iter as u32, value_parser = clap::value_parser!(u32).range(1..=1000))]
-    max_iter: u32,
+    #[command(flatten)]
+    method: MethodOptions,
     /// Write the views (`template.obj`, `gt/`, `annotations.json`,
     /// `gt_map.json`), every method's fit (`<method>/`) and `table1.json`,
     /// `table1.md` here.
@@ -93,11 +90,7 @@ fn run_table1(args: &Table1Args) -> Result<Table1> {
     if let Some(out) = &args.out {
         write_views(out, &set, &views)?;
     }
-    let params = FitParams {
-        steps: args.steps as usize,
-        max_iter: args.max_iter as usize,
-        ..FitParams::default()
-    };
+    let params = args.method.params()?;
     let mut write_error = None;
     let mut on_fit = |result: &FitResult, solver: &str| {
         eprintln!(

@@ -35,27 +35,8 @@ pub struct FitArgs {
     /// A directory written by `fauna prepare`: reuse its tetmesh.json.
     #[arg(long)]
     prepared: Option<PathBuf>,
-    /// ε, the global non-rigidity.
-    #[arg(long, default_value_t = FitParams::default().eps)]
-    eps: f64,
-    /// λ, the weight of the clicks.
-    #[arg(long, default_value_t = FitParams::default().lambda)]
-    lambda: f64,
-    /// η at the first step of `proposed` (log steps down to --eta-min).
-    #[arg(long, default_value_t = FitParams::default().eta_max)]
-    eta_max: f64,
-    /// η at the last step of `proposed`.
-    #[arg(long, default_value_t = FitParams::default().eta_min)]
-    eta_min: f64,
-    /// Steps of the schedule.
-    #[arg(long, default_value_t = FitParams::default().steps as u32, value_parser = clap::value_parser!(u32).range(1..=1000))]
-    steps: u32,
-    /// Outer iterations per step.
-    #[arg(long, default_value_t = FitParams::default().max_iter as u32, value_parser = clap::value_parser!(u32).range(1..=1000))]
-    max_iter: u32,
-    /// Force square pixels (αx = αy).
-    #[arg(long)]
-    square_pixels: bool,
+    #[command(flatten)]
+    pub method: MethodOptions,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -89,8 +70,37 @@ impl FitArgs {
         ])
         .args
     }
+}
 
-    fn params(&self) -> Result<FitParams> {
+/// The method's parameters (DESIGN.md §3.3–3.5), shared by `fit` and
+/// `experiment table1`.
+#[derive(Debug, Args)]
+pub struct MethodOptions {
+    /// ε, the global non-rigidity.
+    #[arg(long, default_value_t = FitParams::default().eps)]
+    eps: f64,
+    /// λ, the weight of the clicks.
+    #[arg(long, default_value_t = FitParams::default().lambda)]
+    lambda: f64,
+    /// η at the first step of `proposed` (log steps down to --eta-min).
+    #[arg(long, default_value_t = FitParams::default().eta_max)]
+    eta_max: f64,
+    /// η at the last step of `proposed`.
+    #[arg(long, default_value_t = FitParams::default().eta_min)]
+    eta_min: f64,
+    /// Steps of the schedule.
+    #[arg(long, default_value_t = FitParams::default().steps as u32, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    steps: u32,
+    /// Outer iterations per step.
+    #[arg(long, default_value_t = FitParams::default().max_iter as u32, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    max_iter: u32,
+    /// Force square pixels (αx = αy).
+    #[arg(long)]
+    square_pixels: bool,
+}
+
+impl MethodOptions {
+    pub fn params(&self) -> Result<FitParams> {
         for (name, value) in [
             ("--eps", self.eps),
             ("--lambda", self.lambda),
@@ -115,7 +125,7 @@ impl FitArgs {
 }
 
 pub fn run(args: &FitArgs) -> Result<FitResult> {
-    let params = args.params()?;
+    let params = args.method.params()?;
     match (&args.prior, args.mode) {
         (Some(_), Mode::Prior) | (None, Mode::Unbounded | Mode::Uniform | Mode::Proposed) => {}
         (Some(_), mode) => bail!("--prior is only used with --mode prior (not {mode})"),
