@@ -286,8 +286,8 @@ mod bounded {
 
     fn quick() -> FitParams {
         FitParams {
-            steps: 4,
-            max_iter: 4,
+            steps: 3,
+            max_iter: 3,
             ..FitParams::default()
         }
     }

@@ -343,8 +343,11 @@ async fn a_killed_server_requeues_its_running_job_after_restart() {
                 "serve",
                 "--addr",
                 "127.0.0.1:0",
+                // The restart recovers the job at once (the old process is
+                // dead); a long lease keeps a loaded machine's late
+                // heartbeat from requeueing it a second time.
                 "--lease-secs",
-                "2",
+                "30",
                 "--db",
             ])
             .arg(dir.path().join("fauna.db"))
