@@ -746,7 +746,7 @@ components:
       description: Any of the fit parameters; the rest keep `fauna fit`'s defaults.
       properties:
         eps: { type: number, exclusiveMinimum: 0, default: 0.01 }
-        lambda: { type: number, exclusiveMinimum: 0, default: 10 }
+        lambda: { type: number, exclusiveMinimum: 0, default: 30 }
         eta_max: { type: number, exclusiveMinimum: 0, default: 0.5 }
         eta_min: { type: number, exclusiveMinimum: 0, default: 0.05 }
         steps: { type: integer, minimum: 1, maximum: 1000, default: 10 }

@@ -70,6 +70,8 @@ impl std::fmt::Display for Mode {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct FitParams {
     pub eps: f64,
+    /// The weight of the clicks; 30 rather than DESIGN.md's 10: the
+    /// calibration study (docs/calibration.md).
     pub lambda: f64,
     pub eta_max: f64,
     pub eta_min: f64,
@@ -89,7 +91,7 @@ impl Default for FitParams {
     fn default() -> Self {
         FitParams {
             eps: 0.01,
-            lambda: 10.0,
+            lambda: 30.0,
             eta_max: 0.5,
             eta_min: 0.05,
             steps: 10,

@@ -9,7 +9,7 @@ import { fmt, guard, h, hashParams, options, toast } from './dom.js';
 /** The fit parameters of openapi.yaml's ParamsInput, with `fauna fit`'s defaults. */
 const PARAMS = [
   ['steps', 10, 'η steps'], ['max_iter', 10, 'iterations per step'], ['eps', 0.01, 'ε'],
-  ['lambda', 10, 'λ'], ['eta_max', 0.5, 'η max'], ['eta_min', 0.05, 'η min'],
+  ['lambda', 30, 'λ'], ['eta_max', 0.5, 'η max'], ['eta_min', 0.05, 'η min'],
   ['tolerance', 0.001, 'tolerance'], ['uniform_max', 2, 'uniform bound'],
 ];
 const FINAL = ['succeeded', 'failed', 'cancelled'];
