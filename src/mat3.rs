@@ -274,8 +274,8 @@ mod tests {
             assert!(e.values[0] >= e.values[1] && e.values[1] >= e.values[2]);
             let mut reference: Vec<f64> = a.symmetric_eigenvalues().iter().copied().collect();
             reference.sort_by(|p, q| q.total_cmp(p));
-            for k in 0..3 {
-                assert!((e.values[k] - reference[k]).abs() <= 1e-13 * a.norm().max(1e-300));
+            for (value, expected) in e.values.iter().zip(&reference) {
+                assert!((value - expected).abs() <= 1e-13 * a.norm().max(1e-300));
             }
         }
     }
