@@ -10,6 +10,7 @@ use crate::fit::{fit, solver_for, FitError, FitJob, FitParams, FitResult, Mode};
 use crate::mesh::{SurfaceMesh, Vec3};
 use crate::prepare::PreparedTemplate;
 use crate::solve::{SolveError, SolverKind};
+use crate::spatial::kmeans;
 use crate::synth::{generate, views, SynthError, SynthParams};
 use rand::rngs::ChaCha8Rng;
 use rand::seq::index;
@@ -186,53 +187,6 @@ fn part_clicks(parts: &[usize], k: usize, count: usize, rng: &mut impl Rng) -> V
     chosen
 }
 
-/// Lloyd's k-means of `points` into `k` clusters from a k-means++ start;
-/// returns the cluster of every point. Every cluster is non-empty when the
-/// points have at least `k` distinct positions.
-pub fn kmeans(points: &[Vec3], k: usize, rng: &mut impl Rng) -> Vec<usize> {
-    let mut centres = vec![points[rng.random_range(0..points.len())]];
-    let nearest = |centres: &[Vec3], p: &Vec3| {
-        centres
-            .iter()
-            .enumerate()
-            .map(|(c, x)| (c, (p - x).norm_squared()))
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-            .expect("at least one centre")
-    };
-    while centres.len() < k {
-        let weights: Vec<f64> = points.iter().map(|p| nearest(&centres, p).1).collect();
-        let total: f64 = weights.iter().sum();
-        let mut pick = rng.random_range(0.0..1.0) * total;
-        let next = weights
-            .iter()
-            .position(|&w| {
-                pick -= w;
-                pick < 0.0 && w > 0.0
-            })
-            .unwrap_or_else(|| rng.random_range(0..points.len()));
-        centres.push(points[next]);
-    }
-    let mut labels = vec![0; points.len()];
-    for _ in 0..100 {
-        let next: Vec<usize> = points.iter().map(|p| nearest(&centres, p).0).collect();
-        let (mut sum, mut count) = (vec![Vec3::zeros(); k], vec![0usize; k]);
-        for (p, &c) in points.iter().zip(&next) {
-            sum[c] += p;
-            count[c] += 1;
-        }
-        for c in 0..k {
-            if count[c] > 0 {
-                centres[c] = sum[c] / count[c] as f64;
-            }
-        }
-        if next == labels {
-            break;
-        }
-        labels = next;
-    }
-    labels
-}
-
 /// One row of Table 1.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Row {
@@ -329,26 +283,8 @@ mod tests {
     use super::*;
 
     #[test]
-    fn kmeans_separates_clusters_and_clicks_cover_every_part() {
-        let mut points = Vec::new();
-        for c in 0..4 {
-            for i in 0..25 {
-                let t = i as f64 / 25.0;
-                points.push(Vec3::new(10.0 * c as f64 + t, t * t, 0.0));
-            }
-        }
-        let labels = kmeans(&points, 4, &mut ChaCha8Rng::seed_from_u64(5));
-        for c in 0..4 {
-            let block = &labels[25 * c..25 * (c + 1)];
-            assert!(
-                block.iter().all(|&l| l == block[0]),
-                "cluster {c}: {block:?}"
-            );
-        }
-        let mut distinct = labels.clone();
-        distinct.sort_unstable();
-        distinct.dedup();
-        assert_eq!(distinct.len(), 4);
+    fn clicks_cover_every_part() {
+        let labels: Vec<usize> = (0..100).map(|i| i / 25).collect();
         let clicks = part_clicks(&labels, 4, 10, &mut ChaCha8Rng::seed_from_u64(6));
         assert_eq!(clicks.len(), 10);
         for part in 0..4 {

@@ -21,6 +21,7 @@
 //! - [`eval`]: the Table-1 metrics against vertex-aligned ground truth (§6);
 //! - [`experiment`]: the synthetic-view protocol of §6 and Table 1;
 //! - [`render`]: a small software rasteriser for pictures of fits;
+//! - [`segment`]: normalised cuts of the learned stiffness into parts (§6);
 //! - [`service`] (feature `service`): `fauna serve`, the HTTP API and job
 //!   queue around [`fit`].
 //!
@@ -37,6 +38,7 @@ pub mod mat3;
 pub mod mesh;
 pub mod prepare;
 pub mod render;
+pub mod segment;
 #[cfg(feature = "service")]
 pub mod service;
 pub mod solve;

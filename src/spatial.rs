@@ -1,6 +1,10 @@
-//! A uniform hash grid over points for radius and nearest-neighbour queries.
+//! Point sets: a uniform hash grid for radius and nearest-neighbour queries,
+//! and k-means clustering in any dimension.
 
 use crate::mesh::Vec3;
+use nalgebra::allocator::Allocator;
+use nalgebra::{DefaultAllocator, Dim, OVector, U1};
+use rand::{Rng, RngExt};
 use std::collections::HashMap;
 
 /// Points bucketed into cubic cells of a fixed size.
@@ -89,9 +93,95 @@ impl PointGrid {
     }
 }
 
+/// Lloyd's k-means of `points` (3-D positions, or rows of a spectral
+/// embedding) into `k` clusters from a k-means++ start drawn from `rng`;
+/// returns the cluster of every point. Every cluster is non-empty when the
+/// points have at least `k` distinct positions.
+pub fn kmeans<D: Dim>(points: &[OVector<f64, D>], k: usize, rng: &mut impl Rng) -> Vec<usize>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    let mut centres = vec![points[rng.random_range(0..points.len())].clone()];
+    let nearest = |centres: &[OVector<f64, D>], p: &OVector<f64, D>| {
+        centres
+            .iter()
+            .enumerate()
+            .map(|(c, x)| (c, (p - x).norm_squared()))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .expect("at least one centre")
+    };
+    while centres.len() < k {
+        let weights: Vec<f64> = points.iter().map(|p| nearest(&centres, p).1).collect();
+        let total: f64 = weights.iter().sum();
+        let mut pick = rng.random_range(0.0..1.0) * total;
+        let next = weights
+            .iter()
+            .position(|&w| {
+                pick -= w;
+                pick < 0.0 && w > 0.0
+            })
+            .unwrap_or_else(|| rng.random_range(0..points.len()));
+        centres.push(points[next].clone());
+    }
+    let zero = OVector::<f64, D>::zeros_generic(points[0].shape_generic().0, U1);
+    let mut labels = vec![0; points.len()];
+    for _ in 0..100 {
+        let next: Vec<usize> = points.iter().map(|p| nearest(&centres, p).0).collect();
+        let (mut sum, mut count) = (vec![zero.clone(); k], vec![0usize; k]);
+        for (p, &c) in points.iter().zip(&next) {
+            sum[c] += p;
+            count[c] += 1;
+        }
+        for c in 0..k {
+            if count[c] > 0 {
+                centres[c] = &sum[c] / count[c] as f64;
+            }
+        }
+        if next == labels {
+            break;
+        }
+        labels = next;
+    }
+    labels
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::DVector;
+    use rand::rngs::ChaCha8Rng;
+    use rand::SeedableRng;
+
+    #[test]
+    fn kmeans_separates_clusters_in_three_and_more_dimensions() {
+        let mut points = Vec::new();
+        for c in 0..4 {
+            for i in 0..25 {
+                let t = i as f64 / 25.0;
+                points.push(Vec3::new(10.0 * c as f64 + t, t * t, 0.0));
+            }
+        }
+        let wide: Vec<DVector<f64>> = points
+            .iter()
+            .map(|p| DVector::from_vec(vec![p.x, p.y, p.z, -p.x, 0.5]))
+            .collect();
+        for labels in [
+            kmeans(&points, 4, &mut ChaCha8Rng::seed_from_u64(5)),
+            kmeans(&wide, 4, &mut ChaCha8Rng::seed_from_u64(5)),
+        ] {
+            for c in 0..4 {
+                let block = &labels[25 * c..25 * (c + 1)];
+                assert!(
+                    block.iter().all(|&l| l == block[0]),
+                    "cluster {c}: {block:?}"
+                );
+            }
+            let mut distinct = labels.clone();
+            distinct.sort_unstable();
+            distinct.dedup();
+            assert_eq!(distinct.len(), 4);
+        }
+    }
 
     #[test]
     fn radius_and_nearest_queries_match_brute_force() {

@@ -12,41 +12,9 @@ use fauna::tet::deform::DeformationGradient;
 use fauna::tet::TetMesh;
 use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Rotation3, Vector2};
 
-/// A box of nx × ny × nz unit cubes scaled by `h`, each cube split into six
-/// tets around its main diagonal (a conforming Kuhn triangulation).
-fn lattice(nx: usize, ny: usize, nz: usize, h: f64) -> TetMesh {
-    let index = |x: usize, y: usize, z: usize| (x + (nx + 1) * (y + (ny + 1) * z)) as u32;
-    let mut vertices = Vec::new();
-    for z in 0..=nz {
-        for y in 0..=ny {
-            for x in 0..=nx {
-                vertices.push(Vec3::new(x as f64, y as f64, z as f64) * h);
-            }
-        }
-    }
-    let paths = [[1, 3], [1, 5], [2, 3], [2, 6], [4, 5], [4, 6]];
-    let mut tets = Vec::new();
-    for z in 0..nz {
-        for y in 0..ny {
-            for x in 0..nx {
-                let corner =
-                    |bits: usize| index(x + (bits & 1), y + ((bits >> 1) & 1), z + (bits >> 2));
-                tets.extend(
-                    paths
-                        .iter()
-                        .map(|&[a, b]| [corner(0), corner(a), corner(b), corner(7)]),
-                );
-            }
-        }
-    }
-    let mut mesh = TetMesh { vertices, tets };
-    mesh.orient_positive();
-    mesh
-}
-
 /// 3 × 3 × 3 cubes: 64 vertices, 162 tets, unit-ish size.
 fn small_mesh() -> TetMesh {
-    lattice(3, 3, 3, 1.0 / 3.0)
+    TetMesh::lattice(3, 3, 3, 1.0 / 3.0)
 }
 
 /// An orthographic image seen along the rotated z axis, clicking `clicked`
@@ -271,7 +239,7 @@ fn least_squares(problem: &ConvexProblem) -> Vec<Vec<Vec3>> {
 
 #[test]
 fn huge_fixed_bounds_give_the_least_squares_minimiser() {
-    let mesh = lattice(2, 2, 2, 0.5);
+    let mesh = TetMesh::lattice(2, 2, 2, 0.5);
     let gradient = DeformationGradient::new(&mesh).unwrap();
     let twist = *Rotation3::from_euler_angles(0.0, 0.0, 0.3).matrix();
     let shift = |v: &Vec3| Vector2::new(0.2 * v.y, -0.1 * v.x * v.z);

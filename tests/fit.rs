@@ -2,63 +2,24 @@
 
 #![cfg(feature = "tetgen")]
 
-use fauna::annotations::{AnnotatedImage, Annotations, Click, ClickTarget};
+mod common;
+
+use common::annotate;
+use fauna::annotations::{Annotations, ClickTarget};
 use fauna::fit::output::StiffnessFile;
 use fauna::fit::{fit, FitError, FitJob, FitParams, FitResult, Mode, ProgressRecord};
 use fauna::mesh::{SurfaceMesh, Vec3};
 use fauna::prepare::{prepare, PrepareParams, PreparedTemplate};
 use fauna::solve::unbounded::LeastSquaresSolver;
 use fauna::solve::ConvexSolver;
-use fauna::synth::views::look_at;
-use fauna::synth::{generate, SynthDataset, SynthParams};
-use nalgebra::{Rotation3, UnitQuaternion};
+use fauna::synth::SynthDataset;
+use nalgebra::Rotation3;
 use std::sync::atomic::AtomicBool;
 use std::sync::OnceLock;
 
 fn dataset() -> &'static (SynthDataset, PreparedTemplate) {
     static DATA: OnceLock<(SynthDataset, PreparedTemplate)> = OnceLock::new();
-    DATA.get_or_init(|| {
-        let data = generate(&SynthParams {
-            images: 6,
-            clicks: 40,
-            ..SynthParams::default()
-        })
-        .unwrap();
-        let params = PrepareParams {
-            target_tets: 300,
-            ..PrepareParams::default()
-        };
-        let prepared = prepare(&data.template.mesh, None, &params, Vec::new()).unwrap();
-        (data, prepared)
-    })
-}
-
-/// Clicks on every 40th vertex of `posed`, seen by weak-perspective views.
-fn annotate(posed: &[SurfaceMesh]) -> Annotations {
-    let images = posed
-        .iter()
-        .enumerate()
-        .map(|(i, mesh)| {
-            let camera = look_at(mesh, 40.0 + 70.0 * i as f64, 15.0);
-            AnnotatedImage {
-                id: format!("view-{i}"),
-                width: Some(640),
-                height: Some(480),
-                clicks: (0..mesh.positions.len())
-                    .step_by(40)
-                    .map(|v| {
-                        let [x, y] = camera.project(&mesh.positions[v]);
-                        Click {
-                            target: ClickTarget::Vertex(v as u32),
-                            x,
-                            y,
-                        }
-                    })
-                    .collect(),
-            }
-        })
-        .collect();
-    Annotations { version: 1, images }
+    DATA.get_or_init(|| common::synthetic(300))
 }
 
 fn run(
@@ -257,7 +218,6 @@ fn a_stiffness_file_is_a_prior_only_for_its_own_tet_mesh() {
 
 mod bounded {
     use super::*;
-    use fauna::solve::admm::AdmmSolver;
     use fauna::solve::SolverKind;
     use fauna::tet::deform::DeformationGradient;
 
@@ -352,53 +312,10 @@ mod bounded {
         }
     }
 
-    /// A finer template than [`dataset`]'s, for the learned stiffness.
-    fn fine_template() -> PreparedTemplate {
-        let (data, _) = dataset();
-        let params = PrepareParams {
-            target_tets: FINE_TETS,
-            ..PrepareParams::default()
-        };
-        prepare(&data.template.mesh, None, &params, Vec::new()).unwrap()
-    }
-
-    const FINE_TETS: usize = 1000;
-
-    /// The joints [`learned_stiffness_goes_to_the_joints`] bends; the other 18
-    /// stay rigid. (With all 24 bent, 42% of the surface blends and even the
-    /// ground truth needs only ~1.6× more distortion at the joints than
-    /// elsewhere: EXPERIMENTS.md, "Where the learned stiffness goes".)
-    const ARTICULATED: [&str; 6] = ["neck", "head", "elbow_l", "elbow_r", "knee_l", "knee_r"];
-
     #[test]
     fn learned_stiffness_goes_to_the_joints() {
-        let (data, _) = dataset();
-        let template = fine_template();
-        let skeleton = &data.template.skeleton;
-        let bends = |name: &str| ARTICULATED.contains(&name);
-        let posed: Vec<SurfaceMesh> = data
-            .poses
-            .iter()
-            .take(6)
-            .map(|p| {
-                let mut pose = p.pose.clone();
-                for (rotation, joint) in pose.rotations.iter_mut().zip(&skeleton.joints) {
-                    if !bends(&joint.name) {
-                        *rotation = UnitQuaternion::identity();
-                    }
-                }
-                pose.skin(skeleton, &data.template.weights, &data.template.mesh)
-            })
-            .collect();
-        let (result, _) = run(
-            &template,
-            &annotate(&posed),
-            Mode::Proposed,
-            None,
-            &FitParams::default(),
-            &mut AdmmSolver::default(),
-        )
-        .unwrap();
+        let (data, template, result) = common::articulated_fit();
+        let bends = |name: &str| common::ARTICULATED.contains(&name);
         // a tet is at a joint when its centroid's nearest template vertex is
         // within a bent joint's influence (joints.json)
         let joints = fauna::synth::joints_json(&data.template);

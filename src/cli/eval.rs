@@ -1,5 +1,6 @@
 //! `fauna eval`: the Table-1 metrics of a fit's meshes against ground truth.
 
+use super::read_json;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use fauna::eval::{evaluate, Metrics};
@@ -43,14 +44,7 @@ struct EvalReport {
 
 pub fn run(args: &EvalArgs) -> Result<()> {
     let map: Option<(&Path, BTreeMap<String, String>)> = match &args.map {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading {}", path.display()))?;
-            let map = serde_json::from_str(&text).with_context(|| {
-                format!("{}: not a JSON object of image id → name", path.display())
-            })?;
-            Some((path, map))
-        }
+        Some(path) => Some((path, read_json(path, "a JSON object of image id → name")?)),
         None => None,
     };
     let mut predictions: Vec<(String, PathBuf)> = std::fs::read_dir(&args.pred)

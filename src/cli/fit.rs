@@ -1,6 +1,6 @@
 //! `fauna fit`: Algorithm 1 on a template and its annotated images.
 
-use super::{run_prepare, PrepareOptions};
+use super::{read_json, run_prepare, PrepareOptions};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser};
 use fauna::annotations::Annotations;
@@ -134,10 +134,7 @@ pub fn run(args: &FitArgs) -> Result<FitResult> {
     let template = run_prepare(&args.template, &args.out.join("prepared"), &prepare)?;
     let prior = match &args.prior {
         Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading {}", path.display()))?;
-            let file: StiffnessFile = serde_json::from_str(&text)
-                .with_context(|| format!("{}: not a stiffness.json", path.display()))?;
+            let file: StiffnessFile = read_json(path, "a stiffness.json")?;
             Some(
                 file.prior_for(&template)
                     .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,

@@ -9,6 +9,7 @@ mod eval;
 mod experiment;
 mod fit;
 mod render;
+mod segment;
 #[cfg(feature = "service")]
 mod serve;
 
@@ -52,6 +53,9 @@ enum Command {
     /// Render meshes with their vertex colours (e.g. a fit's stiffness.glb)
     /// to a PNG, side by side.
     Render(render::RenderArgs),
+    /// Cut a fit's template into parts that deform together (normalised cuts
+    /// of the learned stiffness, §6), and into parts by proximity alone.
+    Segment(segment::SegmentArgs),
     /// Measure fauna's stages and print the figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -173,6 +177,7 @@ pub fn run() -> ExitCode {
         Command::Eval(args) => eval::run(&args),
         Command::Experiment(command) => experiment::run(command),
         Command::Render(args) => render::run(&args),
+        Command::Segment(args) => segment::run(&args),
         Command::Bench(command) => bench::run(command),
         #[cfg(feature = "service")]
         Command::Serve(args) => serve::run(&args),
@@ -186,7 +191,14 @@ pub fn run() -> ExitCode {
     }
 }
 
-fn create_dir(dir: &Path) -> Result<()> {
+/// Reads `path` as JSON; the error names the file and `what` it should hold.
+pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> Result<T> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not {what}", path.display()))
+}
+
+pub(crate) fn create_dir(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir)
         .with_context(|| format!("cannot create output directory {}", dir.display()))
 }

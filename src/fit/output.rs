@@ -8,6 +8,7 @@ use crate::mesh::io::{glb_bytes, obj_string, GlbExtras};
 use crate::mesh::{SurfaceMesh, Vec3};
 use crate::prepare::PreparedTemplate;
 use crate::solve::Energy;
+use crate::tet::TetMesh;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -26,19 +27,19 @@ pub struct StiffnessFile {
 }
 
 impl StiffnessFile {
-    /// The prior bounds c_j, after checking that this file belongs to `template`'s tet mesh.
-    pub fn prior_for(&self, template: &PreparedTemplate) -> Result<Vec<f64>, String> {
-        let tets = &template.tets;
+    /// Whether this file's tets and rest vertices are `tets`' (within 10⁻⁶ of
+    /// the mesh's size 1/`scale`); the error says how they differ
+    /// ("another tet mesh …").
+    pub fn check_tet_mesh(&self, tets: &TetMesh, scale: f64) -> Result<(), String> {
         if self.tets != tets.tets || self.rest_vertices.len() != tets.vertices.len() {
             return Err(format!(
-                "the prior was learned on another tet mesh ({} tets on {} vertices; this template has {} on {})",
+                "another tet mesh ({} tets on {} vertices, not {} on {})",
                 self.tets.len(),
                 self.rest_vertices.len(),
                 tets.tets.len(),
                 tets.vertices.len()
             ));
         }
-        let scale = template.normalization.scale;
         let far = self
             .rest_vertices
             .iter()
@@ -46,8 +47,17 @@ impl StiffnessFile {
             .map(|(a, b)| (a - b).norm() * scale)
             .fold(0.0, f64::max);
         if far > 1e-6 {
-            return Err(format!("the prior's tet vertices differ from this template's by up to {far:.2e} of its size"));
+            return Err(format!(
+                "another tet mesh (its vertices differ by up to {far:.2e} of the mesh's size)"
+            ));
         }
+        Ok(())
+    }
+
+    /// The prior bounds c_j, after checking that this file belongs to `template`'s tet mesh.
+    pub fn prior_for(&self, template: &PreparedTemplate) -> Result<Vec<f64>, String> {
+        self.check_tet_mesh(&template.tets, template.normalization.scale)
+            .map_err(|e| format!("the prior was learned on {e}"))?;
         if self.bound.len() != self.tets.len()
             || self.bound.iter().any(|c| !(c.is_finite() && *c >= 1.0))
         {
@@ -78,19 +88,7 @@ pub struct FitReport {
 /// Per template vertex stiffness: mean s of the tets at each tet vertex,
 /// carried to the surface by the MLS rows (DESIGN.md §3.8).
 pub fn vertex_stiffness(template: &PreparedTemplate, s: &[f64]) -> Vec<f64> {
-    let n = template.tets.vertices.len();
-    let (mut sum, mut count) = (vec![0.0; n], vec![0usize; n]);
-    for (tet, &value) in template.tets.tets.iter().zip(s) {
-        for &v in tet {
-            sum[v as usize] += value;
-            count[v as usize] += 1;
-        }
-    }
-    let at_tet_vertices: Vec<f64> = sum
-        .iter()
-        .zip(&count)
-        .map(|(s, &c)| s / c.max(1) as f64)
-        .collect();
+    let at_tet_vertices = template.tets.vertex_means(s);
     template
         .embedding
         .rows
@@ -128,15 +126,17 @@ pub fn cool_warm(t: f64) -> [f32; 3] {
     let k = (x.floor() as usize).min(COOL_WARM.len() - 2);
     let f = x - k as f64;
     let (a, b) = (COOL_WARM[k], COOL_WARM[k + 1]);
-    [0, 1, 2].map(|c| {
-        let srgb = (a[c] as f64 + f * (b[c] as f64 - a[c] as f64)) / 255.0;
-        let linear = if srgb <= 0.04045 {
-            srgb / 12.92
-        } else {
-            ((srgb + 0.055) / 1.055).powf(2.4)
-        };
-        linear as f32
-    })
+    [0, 1, 2].map(|c| srgb_to_linear((a[c] as f64 + f * (b[c] as f64 - a[c] as f64)) / 255.0))
+}
+
+/// An sRGB channel value in [0, 1] as linear RGB, what glTF's `COLOR_0` holds.
+pub fn srgb_to_linear(srgb: f64) -> f32 {
+    let linear = if srgb <= 0.04045 {
+        srgb / 12.92
+    } else {
+        ((srgb + 0.055) / 1.055).powf(2.4)
+    };
+    linear as f32
 }
 
 /// The heat map of stiffness `values` (DESIGN.md §3.8, issue 6): [`cool_warm`]

@@ -69,6 +69,31 @@ impl Embedding {
         row
     }
 
+    /// Whether these are coordinates of `surface_vertices` points over
+    /// `tet_vertices` tet vertices: one non-empty row per point, every index
+    /// in range, every coefficient finite.
+    pub fn check(&self, surface_vertices: usize, tet_vertices: usize) -> Result<(), String> {
+        if self.tet_vertices != tet_vertices || self.rows.len() != surface_vertices {
+            return Err(format!(
+                "the embedding maps {} surface vertices over {} tet vertices, not {surface_vertices} over {tet_vertices}",
+                self.rows.len(),
+                self.tet_vertices
+            ));
+        }
+        let bad = |row: &MlsRow| {
+            row.is_empty()
+                || row
+                    .iter()
+                    .any(|&(k, a)| k as usize >= tet_vertices || !a.is_finite())
+        };
+        match self.rows.iter().position(bad) {
+            Some(v) => Err(format!(
+                "the embedding's row of surface vertex {v} is empty, out of range or not finite"
+            )),
+            None => Ok(()),
+        }
+    }
+
     /// Max over surface vertices of |U α − T(x)| / diag(T(S)) when the tets
     /// are deformed by the affine map T(x) = M x + t.
     pub fn affine_reproduction_error(
@@ -111,7 +136,7 @@ impl<'a> DistanceGraph<'a> {
             adjacency[a as usize].push((b, d));
             adjacency[b as usize].push((a, d));
         }
-        let spacing = mean_edge_length(tets).max(f64::MIN_POSITIVE);
+        let spacing = tets.mean_edge_length().max(f64::MIN_POSITIVE);
         DistanceGraph {
             tets,
             adjacency,
@@ -176,15 +201,6 @@ impl Ord for OrdF64 {
     fn cmp(&self, other: &Self) -> std::cmp::Ordering {
         self.0.total_cmp(&other.0)
     }
-}
-
-fn mean_edge_length(tets: &TetMesh) -> f64 {
-    let edges = tets.edges();
-    let total: f64 = edges
-        .iter()
-        .map(|&[a, b]| (tets.vertices[a as usize] - tets.vertices[b as usize]).norm())
-        .sum();
-    total / edges.len().max(1) as f64
 }
 
 /// MLS coordinates of every surface vertex over the tet vertices.

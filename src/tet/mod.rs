@@ -207,6 +207,67 @@ impl TetMesh {
         edges.dedup();
         edges
     }
+
+    /// A box of nx × ny × nz cubes of edge `h` from the origin, each split
+    /// into six positively oriented tets around its main diagonal (a
+    /// conforming Kuhn triangulation); vertex (x, y, z) is number
+    /// x + (nx+1)(y + (ny+1) z).
+    pub fn lattice(nx: usize, ny: usize, nz: usize, h: f64) -> TetMesh {
+        let index = |x: usize, y: usize, z: usize| (x + (nx + 1) * (y + (ny + 1) * z)) as u32;
+        let mut vertices = Vec::new();
+        for z in 0..=nz {
+            for y in 0..=ny {
+                for x in 0..=nx {
+                    vertices.push(Vec3::new(x as f64, y as f64, z as f64) * h);
+                }
+            }
+        }
+        let paths = [[1, 3], [1, 5], [2, 3], [2, 6], [4, 5], [4, 6]];
+        let mut tets = Vec::new();
+        for z in 0..nz {
+            for y in 0..ny {
+                for x in 0..nx {
+                    let corner =
+                        |bits: usize| index(x + (bits & 1), y + ((bits >> 1) & 1), z + (bits >> 2));
+                    tets.extend(
+                        paths
+                            .iter()
+                            .map(|&[a, b]| [corner(0), corner(a), corner(b), corner(7)]),
+                    );
+                }
+            }
+        }
+        let mut mesh = TetMesh { vertices, tets };
+        mesh.orient_positive();
+        mesh
+    }
+
+    /// The mean length of [`TetMesh::edges`] (0 without tets).
+    pub fn mean_edge_length(&self) -> f64 {
+        let edges = self.edges();
+        let total: f64 = edges
+            .iter()
+            .map(|&[a, b]| (self.vertices[a as usize] - self.vertices[b as usize]).norm())
+            .sum();
+        total / edges.len().max(1) as f64
+    }
+
+    /// Per vertex, the mean of `per_tet` over the tets that use it (0 for a
+    /// vertex in no tet): e.g. the per-vertex stiffness of DESIGN.md §3.8.
+    pub fn vertex_means(&self, per_tet: &[f64]) -> Vec<f64> {
+        let n = self.vertices.len();
+        let (mut sum, mut count) = (vec![0.0; n], vec![0usize; n]);
+        for (tet, &value) in self.tets.iter().zip(per_tet) {
+            for &v in tet {
+                sum[v as usize] += value;
+                count[v as usize] += 1;
+            }
+        }
+        sum.iter()
+            .zip(&count)
+            .map(|(s, &c)| s / c.max(1) as f64)
+            .collect()
+    }
 }
 
 #[cfg(test)]
@@ -215,16 +276,7 @@ pub(crate) mod tests {
 
     /// A unit cube split into six positively oriented tets around its diagonal.
     pub(crate) fn cube() -> TetMesh {
-        let vertices = (0..8)
-            .map(|i| Vec3::new((i & 1) as f64, ((i >> 1) & 1) as f64, ((i >> 2) & 1) as f64))
-            .collect();
-        let paths = [[1, 3], [1, 5], [2, 3], [2, 6], [4, 5], [4, 6]];
-        let mut m = TetMesh {
-            vertices,
-            tets: paths.iter().map(|&[a, b]| [0, a, b, 7]).collect(),
-        };
-        m.orient_positive();
-        m
+        TetMesh::lattice(1, 1, 1, 1.0)
     }
 
     #[test]

@@ -1,10 +1,18 @@
 //! Shared helpers of the integration tests.
 #![allow(dead_code)] // each test binary uses a different subset
 
+use fauna::annotations::{AnnotatedImage, Annotations, Click, ClickTarget};
+use fauna::fit::{fit, FitJob, FitParams, FitResult, Mode};
 use fauna::mesh::io::{read_mesh, ReadOptions};
 use fauna::mesh::SurfaceMesh;
+use fauna::prepare::{prepare, PrepareParams, PreparedTemplate};
+use fauna::solve::admm::AdmmSolver;
+use fauna::synth::views::look_at;
+use fauna::synth::{generate, SynthDataset, SynthParams};
+use nalgebra::UnitQuaternion;
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::sync::atomic::AtomicBool;
 use std::sync::OnceLock;
 
 /// `../shared/data` (or `$FAUNA_DATA`): the reference meshes, never committed.
@@ -102,4 +110,97 @@ pub fn khronos_validate(path: &Path) {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(report.contains(": 0 errors, 0 warnings"), "{report}");
+}
+
+/// Clicks on every 40th vertex of `posed`, seen by weak-perspective views.
+pub fn annotate(posed: &[SurfaceMesh]) -> Annotations {
+    let images = posed
+        .iter()
+        .enumerate()
+        .map(|(i, mesh)| {
+            let camera = look_at(mesh, 40.0 + 70.0 * i as f64, 15.0);
+            AnnotatedImage {
+                id: format!("view-{i}"),
+                width: Some(640),
+                height: Some(480),
+                clicks: (0..mesh.positions.len())
+                    .step_by(40)
+                    .map(|v| {
+                        let [x, y] = camera.project(&mesh.positions[v]);
+                        Click {
+                            target: ClickTarget::Vertex(v as u32),
+                            x,
+                            y,
+                        }
+                    })
+                    .collect(),
+            }
+        })
+        .collect();
+    Annotations { version: 1, images }
+}
+
+/// The joints that [`articulated_poses`] bend; the other 18 stay rigid.
+/// (With all 24 bent, 42% of the surface blends and even the ground truth
+/// needs only ~1.6× more distortion at the joints than elsewhere:
+/// EXPERIMENTS.md, "Where the learned stiffness goes".)
+pub const ARTICULATED: [&str; 6] = ["neck", "head", "elbow_l", "elbow_r", "knee_l", "knee_r"];
+
+/// The first `count` poses of `data` with only the [`ARTICULATED`] joints
+/// bent, the others at their rest rotation.
+pub fn articulated_poses(data: &SynthDataset, count: usize) -> Vec<SurfaceMesh> {
+    let skeleton = &data.template.skeleton;
+    data.poses
+        .iter()
+        .take(count)
+        .map(|p| {
+            let mut pose = p.pose.clone();
+            for (rotation, joint) in pose.rotations.iter_mut().zip(&skeleton.joints) {
+                if !ARTICULATED.contains(&joint.name.as_str()) {
+                    *rotation = UnitQuaternion::identity();
+                }
+            }
+            pose.skin(skeleton, &data.template.weights, &data.template.mesh)
+        })
+        .collect()
+}
+
+/// The synthetic animal with 6 images of 40 clicks (poses `pose-00`…`pose-05`)
+/// and its template prepared with about `target_tets` tets.
+pub fn synthetic(target_tets: usize) -> (SynthDataset, PreparedTemplate) {
+    let data = generate(&SynthParams {
+        images: 6,
+        clicks: 40,
+        ..SynthParams::default()
+    })
+    .unwrap();
+    let params = PrepareParams {
+        target_tets,
+        ..PrepareParams::default()
+    };
+    let template = prepare(&data.template.mesh, None, &params, Vec::new()).unwrap();
+    (data, template)
+}
+
+/// The `proposed` fit (ADMM, default parameters) of six [`articulated_poses`]
+/// of the synthetic animal, seen from six directions, on ~1,000 tets (~25 s
+/// in release): the dataset, the prepared template and the fit.
+pub fn articulated_fit() -> (SynthDataset, PreparedTemplate, FitResult) {
+    let (data, template) = synthetic(1000);
+    let annotations = annotate(&articulated_poses(&data, 6));
+    let job = FitJob {
+        template: &template,
+        annotations: &annotations,
+        mode: Mode::Proposed,
+        prior: None,
+        params: &FitParams::default(),
+    };
+    let result = fit(
+        &job,
+        &mut AdmmSolver::default(),
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )
+    .unwrap();
+    (data, template, result)
 }
