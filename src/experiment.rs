@@ -141,7 +141,8 @@ pub fn make_views(set: &PoseSet, protocol: &Protocol) -> Result<Views, Experimen
         &set.template.positions,
         protocol.parts,
         &mut stream(protocol.seed, PART_STREAM, 0),
-    );
+    )
+    .labels;
     let noise = rand_distr::Normal::new(0.0, 0.0).expect("zero noise");
     let (mut images, mut image_poses) = (Vec::new(), Vec::new());
     for (p, (_, posed)) in set.poses.iter().enumerate() {

@@ -253,13 +253,11 @@ fn normalized_cut(
         return Err(SegmentError::Eigen);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let (_, clusters) = (0..KMEANS_STARTS)
-        .map(|_| {
-            let clusters = kmeans(&rows, k, &mut rng);
-            (spread(&rows, &clusters, k), clusters)
-        })
-        .min_by(|a, b| a.0.total_cmp(&b.0))
-        .expect("at least one start");
+    let clusters = (0..KMEANS_STARTS)
+        .map(|_| kmeans(&rows, k, &mut rng))
+        .min_by(|a, b| a.spread.total_cmp(&b.spread))
+        .expect("at least one start")
+        .labels;
     let mut relabel = vec![u32::MAX; k];
     let mut next = 0;
     Ok(clusters
@@ -272,24 +270,6 @@ fn normalized_cut(
             relabel[c]
         })
         .collect())
-}
-
-/// The within-cluster sum of squared distances to the clusters' means.
-fn spread(points: &[DVector<f64>], clusters: &[usize], k: usize) -> f64 {
-    let mut means = vec![DVector::zeros(points[0].len()); k];
-    let mut count = vec![0usize; k];
-    for (p, &c) in points.iter().zip(clusters) {
-        means[c] += p;
-        count[c] += 1;
-    }
-    for (m, &c) in means.iter_mut().zip(&count) {
-        *m /= c.max(1) as f64;
-    }
-    points
-        .iter()
-        .zip(clusters)
-        .map(|(p, &c)| (p - &means[c]).norm_squared())
-        .sum()
 }
 
 /// Tet-vertex labels carried to the surface: each surface vertex takes the

@@ -93,11 +93,20 @@ impl PointGrid {
     }
 }
 
+/// A partition of points by [`kmeans`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Clusters {
+    /// The cluster of every point.
+    pub labels: Vec<usize>,
+    /// The sum of squared distances of the points to their clusters' means.
+    pub spread: f64,
+}
+
 /// Lloyd's k-means of `points` (3-D positions, or rows of a spectral
-/// embedding) into `k` clusters from a k-means++ start drawn from `rng`;
-/// returns the cluster of every point. Every cluster is non-empty when the
-/// points have at least `k` distinct positions.
-pub fn kmeans<D: Dim>(points: &[OVector<f64, D>], k: usize, rng: &mut impl Rng) -> Vec<usize>
+/// embedding) into `k` clusters from a k-means++ start drawn from `rng`.
+/// Every cluster is non-empty when the points have at least `k` distinct
+/// positions.
+pub fn kmeans<D: Dim>(points: &[OVector<f64, D>], k: usize, rng: &mut impl Rng) -> Clusters
 where
     DefaultAllocator: Allocator<D>,
 {
@@ -137,12 +146,19 @@ where
                 centres[c] = &sum[c] / count[c] as f64;
             }
         }
-        if next == labels {
+        let done = next == labels;
+        labels = next;
+        if done {
             break;
         }
-        labels = next;
     }
-    labels
+    // the centres are the means of the final labels
+    let spread = points
+        .iter()
+        .zip(&labels)
+        .map(|(p, &c)| (p - &centres[c]).norm_squared())
+        .sum();
+    Clusters { labels, spread }
 }
 
 #[cfg(test)]
@@ -165,7 +181,7 @@ mod tests {
             .iter()
             .map(|p| DVector::from_vec(vec![p.x, p.y, p.z, -p.x, 0.5]))
             .collect();
-        for labels in [
+        for Clusters { labels, .. } in [
             kmeans(&points, 4, &mut ChaCha8Rng::seed_from_u64(5)),
             kmeans(&wide, 4, &mut ChaCha8Rng::seed_from_u64(5)),
         ] {

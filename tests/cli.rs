@@ -2,15 +2,9 @@
 
 mod common;
 
+use common::fauna;
 use std::path::Path;
 use std::process::{Command, Output};
-
-fn fauna(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_fauna"))
-        .args(args)
-        .output()
-        .expect("fauna runs")
-}
 
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()

@@ -5,21 +5,14 @@
 
 mod common;
 
+use common::fauna;
 use fauna::fit::output::write_fit;
 use fauna::fit::{fit, FitJob, FitParams, FitResult, Mode};
 use fauna::prepare::PreparedTemplate;
 use fauna::solve::unbounded::LeastSquaresSolver;
 use fauna::synth::SynthDataset;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 use std::sync::atomic::AtomicBool;
-
-fn fauna(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_fauna"))
-        .args(args)
-        .output()
-        .expect("fauna runs")
-}
 
 /// `result` written into `dir` as `fauna fit --out dir` writes it.
 fn write_fit_dir(dir: &Path, template: &PreparedTemplate, result: &FitResult) {

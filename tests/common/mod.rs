@@ -11,9 +11,17 @@ use fauna::synth::views::look_at;
 use fauna::synth::{generate, SynthDataset, SynthParams};
 use nalgebra::UnitQuaternion;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Output};
 use std::sync::atomic::AtomicBool;
 use std::sync::OnceLock;
+
+/// Runs the `fauna` binary of this build with `args`.
+pub fn fauna(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_fauna"))
+        .args(args)
+        .output()
+        .expect("fauna runs")
+}
 
 /// `../shared/data` (or `$FAUNA_DATA`): the reference meshes, never committed.
 fn data_dir() -> PathBuf {
