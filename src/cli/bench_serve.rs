@@ -1,7 +1,8 @@
 //! `fauna bench serve`: an in-process server on a temporary database, the
 //! synthetic animal uploaded, `--fits` long fits running, then (1) the
-//! latency of `GET /v1/jobs/{id}` from `--concurrency` clients and (2) job
-//! submissions per second. Loopback only, bounded request counts.
+//! latency of `GET /v1/jobs/{id}` from `--concurrency` clients on open
+//! connections (each client's first `--warmup` requests, which connect, are
+//! not timed) and (2) job submissions per second. Loopback only, bounded request counts.
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -20,9 +21,12 @@ pub struct ServeBench {
     /// Concurrent clients.
     #[arg(long, default_value_t = 200)]
     concurrency: usize,
-    /// GET requests per client.
-    #[arg(long, default_value_t = 50)]
+    /// Timed GET requests per client.
+    #[arg(long, default_value_t = 250)]
     requests: usize,
+    /// Untimed GET requests per client first, which open its connection.
+    #[arg(long, default_value_t = 5)]
+    warmup: usize,
     /// Job submissions in all (sent by the same clients).
     #[arg(long, default_value_t = 2000)]
     submissions: usize,
@@ -133,16 +137,18 @@ async fn bench(args: &ServeBench) -> Result<()> {
         .map(|_| {
             let client = client.clone();
             let path = path.clone();
-            let n = args.requests;
+            let (n, warmup) = (args.requests, args.warmup);
             tokio::spawn(async move {
                 let mut times = Vec::with_capacity(n);
-                for _ in 0..n {
+                for k in 0..warmup + n {
                     let t = Instant::now();
                     let r = client.get(&path).await;
                     if !matches!(r, Ok(ref r) if r.status == 200) {
                         return Err(format!("GET {path} failed"));
                     }
-                    times.push(t.elapsed());
+                    if k >= warmup {
+                        times.push(t.elapsed());
+                    }
                 }
                 Ok(times)
             })
@@ -153,13 +159,15 @@ async fn bench(args: &ServeBench) -> Result<()> {
         times.extend(t.await?.map_err(anyhow::Error::msg)?);
     }
     let wall = started.elapsed();
+    let sent = args.concurrency * (args.warmup + args.requests);
     times.sort();
     println!(
-        "GET /v1/jobs/{{id}}: {} requests from {} clients in {:.2} s ({:.0}/s) with {} fits running: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+        "GET /v1/jobs/{{id}}: {} requests ({} timed) from {} clients in {:.2} s ({:.0}/s) with {} fits running: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+        sent,
         times.len(),
         args.concurrency,
         wall.as_secs_f64(),
-        times.len() as f64 / wall.as_secs_f64(),
+        sent as f64 / wall.as_secs_f64(),
         running.len(),
         percentile(&times, 0.5).as_secs_f64() * 1e3,
         percentile(&times, 0.99).as_secs_f64() * 1e3,

@@ -138,13 +138,23 @@ pub async fn insert(tx: &mut Tx, job: &NewJob) -> Result<JobRow, sqlx::Error> {
     Ok(job)
 }
 
+/// Job `id`, from the [`Db`]'s cache when no write has committed since it
+/// was last read.
 pub async fn get(db: &Db, id: i64) -> Result<Option<JobRow>, sqlx::Error> {
-    Ok(sqlx::query("SELECT * FROM jobs WHERE id = ?")
+    let generation = match db.cached_job(id) {
+        Ok(row) => return Ok(Some(row)),
+        Err(generation) => generation,
+    };
+    let row = sqlx::query("SELECT * FROM jobs WHERE id = ?")
         .bind(id)
         .fetch_optional(db.reader())
         .await?
         .as_ref()
-        .map(JobRow::from_row))
+        .map(JobRow::from_row);
+    if let Some(row) = &row {
+        db.cache_job(generation, row);
+    }
+    Ok(row)
 }
 
 pub async fn list(

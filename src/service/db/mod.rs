@@ -4,6 +4,10 @@
 //! timeout, foreign keys, and the migrations of `migrations/` applied at
 //! open. The job queue's statements (claim, heartbeat, attempt-checked
 //! writes, reaper) live in [`jobs`].
+//!
+//! Job rows are also kept in memory as last read ([`JobCache`]), for the
+//! `GET /v1/jobs/{id}` that front-ends poll: every committed write
+//! transaction empties it, and a read that raced a commit does not fill it.
 
 pub mod jobs;
 pub mod rows;
@@ -12,9 +16,11 @@ use futures_util::future::BoxFuture;
 use sqlx::error::BoxDynError;
 use sqlx::migrate::{Migration, MigrationSource, MigrationType, Migrator};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
-use sqlx::{Sqlite, SqlitePool, Transaction};
+use sqlx::{Sqlite, SqliteConnection, SqlitePool, Transaction};
 use std::borrow::Cow;
+use std::collections::HashMap;
 use std::path::Path;
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
 /// The migrations, embedded at build time from `migrations/`.
@@ -56,9 +62,55 @@ pub const BUSY_TIMEOUT: Duration = Duration::from_secs(10);
 pub struct Db {
     write: SqlitePool,
     read: SqlitePool,
+    jobs: Arc<Mutex<JobCache>>,
 }
 
-pub type Tx = Transaction<'static, Sqlite>;
+/// Job rows as read since the last committed write. `generation` counts the
+/// commits, so that a read which started before one is not cached after it.
+#[derive(Debug, Default)]
+pub struct JobCache {
+    generation: u64,
+    rows: HashMap<i64, jobs::JobRow>,
+}
+
+/// A write transaction (`BEGIN IMMEDIATE`); committing it empties the
+/// [`JobCache`]. Queries run on the connection it derefs to.
+pub struct Tx {
+    inner: Transaction<'static, Sqlite>,
+    jobs: Arc<Mutex<JobCache>>,
+}
+
+impl std::ops::Deref for Tx {
+    type Target = SqliteConnection;
+    fn deref(&self) -> &SqliteConnection {
+        &self.inner
+    }
+}
+
+impl std::ops::DerefMut for Tx {
+    fn deref_mut(&mut self) -> &mut SqliteConnection {
+        &mut self.inner
+    }
+}
+
+impl Tx {
+    pub async fn commit(self) -> Result<(), sqlx::Error> {
+        self.inner.commit().await?;
+        let mut cache = lock(&self.jobs);
+        cache.generation += 1;
+        cache.rows.clear();
+        Ok(())
+    }
+
+    pub async fn rollback(self) -> Result<(), sqlx::Error> {
+        self.inner.rollback().await
+    }
+}
+
+/// The cache's lock; a panic elsewhere while holding it leaves plain data.
+fn lock(cache: &Mutex<JobCache>) -> MutexGuard<'_, JobCache> {
+    cache.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
 
 impl Db {
     /// Opens (creating if absent) the database file and applies the migrations.
@@ -87,7 +139,27 @@ impl Db {
             .acquire_timeout(Duration::from_secs(30))
             .connect_with(options.read_only(true))
             .await?;
-        Ok(Db { write, read })
+        Ok(Db {
+            write,
+            read,
+            jobs: Arc::default(),
+        })
+    }
+
+    /// The cached row of job `id` and, on a miss, the generation to pass to
+    /// [`Db::cache_job`] after reading it.
+    pub fn cached_job(&self, id: i64) -> Result<jobs::JobRow, u64> {
+        let cache = lock(&self.jobs);
+        cache.rows.get(&id).cloned().ok_or(cache.generation)
+    }
+
+    /// Keeps `row`, read when the cache was at `generation`, unless a write
+    /// has committed since.
+    pub fn cache_job(&self, generation: u64, row: &jobs::JobRow) {
+        let mut cache = lock(&self.jobs);
+        if cache.generation == generation {
+            cache.rows.insert(row.id, row.clone());
+        }
     }
 
     /// The read pool (WAL readers never wait for the writer).
@@ -97,7 +169,10 @@ impl Db {
 
     /// A write transaction, `BEGIN IMMEDIATE`.
     pub async fn write(&self) -> Result<Tx, sqlx::Error> {
-        self.write.begin_with("BEGIN IMMEDIATE").await
+        Ok(Tx {
+            inner: self.write.begin_with("BEGIN IMMEDIATE").await?,
+            jobs: self.jobs.clone(),
+        })
     }
 
     /// `readyz`: the database answers and every embedded migration is applied.
@@ -152,6 +227,55 @@ pub fn rfc3339(ms: i64) -> String {
 
 #[cfg(test)]
 mod tests {
+    use super::jobs::JobRow;
+    use super::Db;
+
+    fn row(id: i64, status: &str) -> JobRow {
+        JobRow {
+            id,
+            template_id: 1,
+            annotation_set_id: 1,
+            image_ids: None,
+            mode: "unbounded".into(),
+            solver: "admm".into(),
+            params: "{}".into(),
+            prior_id: None,
+            status: status.into(),
+            attempt: 0,
+            max_attempts: 3,
+            cancel_requested: false,
+            lease_owner: None,
+            lease_expires_at: None,
+            error: None,
+            summary: None,
+            result_dir: None,
+            created_at: 0,
+            started_at: None,
+            finished_at: None,
+            updated_at: 0,
+        }
+    }
+
+    #[tokio::test]
+    async fn a_commit_empties_the_job_cache_and_a_read_from_before_it_is_not_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let db = Db::open(&dir.path().join("fauna.db"), 1).await.unwrap();
+        let generation = db.cached_job(7).expect_err("empty at first");
+        db.cache_job(generation, &row(7, "queued"));
+        assert_eq!(db.cached_job(7).unwrap().status, "queued");
+        // a read that began before this commit (e.g. of a job a worker has
+        // just claimed) must not be cached after it
+        db.write().await.unwrap().commit().await.unwrap();
+        let after = db.cached_job(7).expect_err("emptied by the commit");
+        assert!(after > generation);
+        db.cache_job(generation, &row(7, "queued"));
+        assert!(db.cached_job(7).is_err(), "a stale read was cached");
+        // a rolled-back transaction wrote nothing, so the cache stands
+        db.cache_job(after, &row(7, "running"));
+        db.write().await.unwrap().rollback().await.unwrap();
+        assert_eq!(db.cached_job(7).unwrap().status, "running");
+    }
+
     #[test]
     fn rfc3339_of_known_instants() {
         assert_eq!(super::rfc3339(0), "1970-01-01T00:00:00.000Z");
