@@ -179,10 +179,10 @@ pub trait ConvexSolver {
         start: &[Vec<Vec3>],
     ) -> Result<ConvexSolution, SolveError>;
 
-    /// The relative accuracy the next solves need: an iterative solver may
-    /// stop there instead of at its own, tighter, tolerance (the outer loop
-    /// of a fit asks for less while it is far from converged). Exact
-    /// solvers ignore it.
+    /// The relative accuracy the next solves need: a solver may stop there
+    /// instead of at its own, tighter, tolerance (the outer loop of a fit
+    /// asks for less while it is far from converged). The direct
+    /// least-squares solver ignores it.
     fn relax_to(&mut self, _accuracy: f64) {}
 }
 

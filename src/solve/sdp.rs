@@ -50,6 +50,8 @@ extern crate openblas_src;
 /// certificates and failed setups are [`SolveError::Solver`].
 pub struct ClarabelSolver {
     settings: DefaultSettings<f64>,
+    /// The caller's accuracy ([`ConvexSolver::relax_to`]).
+    relaxed: Option<f64>,
     cache: Option<Cache>,
     objective: Option<f64>,
 }
@@ -102,9 +104,28 @@ impl ClarabelSolver {
     pub fn with_settings(settings: DefaultSettings<f64>) -> ClarabelSolver {
         ClarabelSolver {
             settings,
+            relaxed: None,
             cache: None,
             objective: None,
         }
+    }
+
+    /// The settings of the next solve: for a relaxed accuracy a and the
+    /// last solve's objective f, gap and feasibility tolerances of a²·min(1, |f|),
+    /// never tighter than the solver's own. The objective is quadratic in U,
+    /// so a gap of a²|f| leaves U good to about a; Clarabel's relative gap is
+    /// relative to max(1, |f|), hence the min for the small f of fits near
+    /// the truth (a fixed a² let a rigid truth end 0.2% distorted). The
+    /// first solve, with no f yet, is not relaxed.
+    fn effective_settings(&self) -> DefaultSettings<f64> {
+        let mut settings = self.settings.clone();
+        if let (Some(a), Some(f)) = (self.relaxed, self.objective) {
+            let tolerance = a * a * f.abs().min(1.0);
+            settings.tol_gap_abs = settings.tol_gap_abs.max(tolerance);
+            settings.tol_gap_rel = settings.tol_gap_rel.max(tolerance);
+            settings.tol_feas = settings.tol_feas.max(tolerance);
+        }
+        settings
     }
 
     /// f at the last solution as Clarabel reports it: ½ xᵀPx + qᵀx plus the
@@ -115,8 +136,12 @@ impl ClarabelSolver {
     }
 
     /// The Clarabel solver for `program`: the cached one with its data
-    /// replaced when the structure matches, otherwise a new one.
-    fn prepare(&mut self, program: Program) -> Result<&mut DefaultSolver<f64>, SolveError> {
+    /// and settings replaced when the structure matches, otherwise a new one.
+    fn prepare(
+        &mut self,
+        program: Program,
+        settings: DefaultSettings<f64>,
+    ) -> Result<&mut DefaultSolver<f64>, SolveError> {
         let reusable = self.cache.as_ref().is_some_and(|cache| {
             cache.solver.is_data_update_allowed()
                 && cache.p_pattern == pattern(&program.p)
@@ -128,6 +153,9 @@ impl ClarabelSolver {
             solver
                 .update_data(&program.p, &program.q, &program.a, &program.b)
                 .map_err(|e| SolveError::Solver(format!("Clarabel data update: {e}")))?;
+            solver
+                .update_settings(settings)
+                .map_err(|e| SolveError::Solver(format!("Clarabel settings update: {e:?}")))?;
         } else {
             self.cache = None;
             let solver = DefaultSolver::new(
@@ -136,7 +164,7 @@ impl ClarabelSolver {
                 &program.a,
                 &program.b,
                 &program.cones,
-                self.settings.clone(),
+                settings,
             )
             .map_err(|e| SolveError::Solver(format!("Clarabel setup: {e}")))?;
             self.cache = Some(Cache {
@@ -163,10 +191,11 @@ impl ConvexSolver for ClarabelSolver {
         _start: &[Vec<Vec3>],
     ) -> Result<ConvexSolution, SolveError> {
         let clock = Instant::now();
+        let settings = self.effective_settings();
         self.objective = None;
         let program = Program::new(problem)?;
         let (layout, constant) = (program.layout, program.constant);
-        let solver = self.prepare(program)?;
+        let solver = self.prepare(program, settings)?;
         solver.solve();
         let solution = &solver.solution;
         let status = solution.status;
@@ -211,6 +240,10 @@ impl ConvexSolver for ClarabelSolver {
             iterations,
             seconds: clock.elapsed().as_secs_f64(),
         })
+    }
+
+    fn relax_to(&mut self, accuracy: f64) {
+        self.relaxed = Some(accuracy);
     }
 }
 

@@ -11,10 +11,11 @@
 //!    (1 + ρ) GᵀWG ⊗ I + λ (positions) + (pin) [`ImageSystem`], targets
 //!    (R_ij + ρ B_ij) / (1 + ρ), B_ij = ((P − W) + (Q − V)) / 2;
 //! 2. (P, Q, s)-step, per tet over all images, exact: c_j minimises
-//!    Nη c + ρ_j/2 Σᵢ dist²(A_ij + W_ij, ball(c)) + dist²(A_ij + V_ij, cone(1/c))
+//!    Nη c + ρ_j/2 Σᵢ dist²(Â_ij + W_ij, ball(c)) + dist²(Ã_ij + V_ij, cone(1/c))
 //!    ([`projection::optimal_bound`]; c_j fixed for `Bounds::Fixed`), then P, Q
-//!    are the projections;
-//! 3. W += A − P, V += A − Q.
+//!    are the projections, where Â = αA + (1 − α)P and Ã = αA + (1 − α)Q
+//!    over-relax A (α = 1: plain ADMM);
+//! 3. W += Â − P, V += Ã − Q.
 //!
 //! The iteration is a fixed-point map of (P, Q, W, V), accelerated by
 //! [`anderson`] with the safeguard of Zhang et al. 2019: an extrapolated
@@ -64,12 +65,16 @@ pub struct AdmmSettings {
     pub max_iterations: usize,
     /// Anderson acceleration's memory (0: plain ADMM).
     pub memory: usize,
+    /// Over-relaxation α ∈ (0, 2) (1: none).
+    pub relaxation: f64,
 }
 
 impl Default for AdmmSettings {
     /// The fits' settings: residuals to 1e-4, plain ADMM (measured on
     /// 10 images × 1,567 tets, Anderson's extrapolation cost more time per
-    /// iteration than it saved in iterations).
+    /// iteration than it saved in iterations), over-relaxed by 1.8 (on one
+    /// image × 1,567 tets in `prior` mode: 123 iterations per solve, against
+    /// 153 at 1.5 and 178 without).
     fn default() -> Self {
         AdmmSettings {
             rho: 10.0,
@@ -79,6 +84,7 @@ impl Default for AdmmSettings {
             bound_tolerance: 1e-6,
             max_iterations: 5000,
             memory: 0,
+            relaxation: 1.8,
         }
     }
 }
@@ -86,11 +92,14 @@ impl Default for AdmmSettings {
 impl AdmmSettings {
     /// Residuals to 1e-6 with Anderson acceleration (memory 6), for
     /// comparisons with the SDP: its slow tail is where extrapolation pays.
+    /// Not over-relaxed: with Anderson, α = 1.8 took 1.5–1.8× the
+    /// iterations on the parity problems of `tests/convex.rs`.
     pub fn precise() -> AdmmSettings {
         AdmmSettings {
             tolerance: 1e-6,
             max_iterations: 20000,
             memory: 6,
+            relaxation: 1.0,
             ..AdmmSettings::default()
         }
     }
@@ -205,6 +214,8 @@ struct Iteration<'a, 'p> {
     systems: Vec<ImageSystem>,
     rho: f64,
     rule: BoundRule<'a>,
+    /// The over-relaxation α of the (P, Q)-step.
+    relaxation: f64,
 }
 
 impl Iteration<'_, '_> {
@@ -233,7 +244,12 @@ impl Iteration<'_, '_> {
             .collect::<Result<Vec<_>, _>>()?;
         let gradients: Vec<Vec<Matrix3<f64>>> =
             vertices.par_iter().map(|u| gradient.apply(u)).collect();
-        // 2.–3. (P, Q, s)-step and dual update, per tet
+        // 2.–3. (P, Q, s)-step and dual update, per tet, on the
+        // over-relaxed αA + (1 − α)Z (Boyd et al. 2011, §3.4.3)
+        let alpha = self.relaxation;
+        let relaxed = |a: &Matrix3<f64>, z: &Split| {
+            (a * alpha + z.p * (1.0 - alpha), a * alpha + z.q * (1.0 - alpha))
+        };
         let mut next = state.to_vec();
         let sums = next
             .par_chunks_mut(images)
@@ -249,10 +265,8 @@ impl Iteration<'_, '_> {
                 };
                 scratch.clear();
                 for (i, split) in tet.iter().enumerate() {
-                    let (xp, xq) = (
-                        gradients[i][j] + split.dual_p,
-                        gradients[i][j] + split.dual_q,
-                    );
+                    let (ap, aq) = relaxed(&gradients[i][j], split);
+                    let (xp, xq) = (ap + split.dual_p, aq + split.dual_q);
                     scratch.spectral.push(SpectralPart::of(&xp, floor));
                     scratch
                         .cone
@@ -272,10 +286,11 @@ impl Iteration<'_, '_> {
                 let mut sums = Residuals::default();
                 for (i, split) in tet.iter_mut().enumerate() {
                     let a = gradients[i][j];
+                    let (ap, aq) = relaxed(&a, split);
                     let p = scratch.spectral[i].project(&scratch.xp[i], *c);
                     let q = scratch.cone[i].project(&scratch.xq[i], rotation(i), 1.0 / *c);
-                    split.dual_p += a - p;
-                    split.dual_q += a - q;
+                    split.dual_p += ap - p;
+                    split.dual_q += aq - q;
                     sums = sums
                         + Residuals {
                             primal: weight * ((a - p).norm_squared() + (a - q).norm_squared()),
@@ -391,6 +406,7 @@ impl ConvexSolver for AdmmSolver {
             systems,
             rho,
             rule,
+            relaxation: settings.relaxation,
         };
         let mut bounds: Vec<f64> = match rule {
             BoundRule::Fixed(c) => c.to_vec(),
