@@ -3,7 +3,7 @@
 //! with normalised volume weights w_j = vol_j / Σ vol.
 
 use super::TetMesh;
-use crate::mat3::Svd3;
+use crate::mat3::{is_positive_definite, Svd3};
 use crate::mesh::Vec3;
 use nalgebra::Matrix3;
 use nalgebra_sparse::{CooMatrix, CsrMatrix};
@@ -87,6 +87,15 @@ impl DeformationGradient {
     }
 }
 
+/// Whether det A > 0 and [`distortion`]`(A) < c`, without a decomposition:
+/// σmax < c ⟺ c²I − AᵀA ≻ 0 and σmin > 1/c ⟺ AᵀA − I/c² ≻ 0 (Sylvester).
+pub fn within_bound(a: &Matrix3<f64>, c: f64) -> bool {
+    let gram = a.transpose() * a;
+    a.determinant() > 0.0
+        && is_positive_definite(&(Matrix3::identity() * (c * c) - gram))
+        && is_positive_definite(&(gram - Matrix3::identity() / (c * c)))
+}
+
 /// max(σmax(A), 1/σmin(A)): how far A is from a rotation in the paper's
 /// bound max(‖A‖₂, ‖A⁻¹‖₂) ≤ c (∞ for a singular A; a reflection is not
 /// told apart, check det A for flips).
@@ -140,6 +149,33 @@ mod tests {
         let identity = vec![Matrix3::identity(); op.tets()];
         // Σ w_j ‖(k−1) I‖² = 3 (k−1)² since the weights sum to 1.
         assert!((op.arap_energy(&u, &identity) - 3.0 * (k - 1.0f64).powi(2)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn within_bound_agrees_with_the_distortion() {
+        let r = *Rotation3::from_euler_angles(0.7, 0.2, -1.3).matrix();
+        let q = *Rotation3::from_euler_angles(-0.4, 1.1, 0.3).matrix();
+        for sigma in [
+            [1.0, 1.0, 1.0],
+            [1.2, 1.0, 0.9],
+            [1.05, 1.05, 1.0 / 1.05],
+            [2.0, 0.5, 0.5],
+            [1.1, 1.0, -1.0],
+            [1.0, 1.0, 0.0],
+        ] {
+            let a = r * Matrix3::from_diagonal(&Vec3::from(sigma)) * q;
+            let d = if a.determinant() > 0.0 {
+                distortion(&a)
+            } else {
+                f64::INFINITY
+            };
+            for c in [1.01, 1.1, 1.2 + 1e-9, 1.3, 2.5] {
+                // the test must not decide on rounding where d = c exactly
+                if (d - c).abs() > 1e-9 {
+                    assert_eq!(within_bound(&a, c), d < c, "σ {sigma:?}, c {c}");
+                }
+            }
+        }
     }
 
     #[test]

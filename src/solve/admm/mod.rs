@@ -43,7 +43,7 @@ pub mod projection;
 use super::normal::{ArapLaplacian, ImageSystem};
 use super::{Bounds, ConvexProblem, ConvexSolution, ConvexSolver, SolveError};
 use crate::mesh::Vec3;
-use crate::tet::deform::distortion;
+use crate::tet::deform::{distortion, within_bound};
 use anderson::Anderson;
 use nalgebra::Matrix3;
 use projection::{optimal_bound, ConePart, SpectralPart};
@@ -452,9 +452,10 @@ impl ConvexSolver for AdmmSolver {
                         // small residuals, but the iterate may still exceed a
                         // bound slightly: aim those tets a little lower
                         let mut met = true;
-                        let distortion = tet_distortion(&step.gradients);
-                        for ((d, c), aim) in distortion.iter().zip(c).zip(&mut bounds) {
-                            let excess = d / c - 1.0;
+                        let slack = 1.0 + settings.bound_tolerance;
+                        let over = distortion_over(&step.gradients, c, slack);
+                        for ((d, c), aim) in over.iter().zip(c).zip(&mut bounds) {
+                            let excess = d.map_or(0.0, |d| d / c - 1.0);
                             if excess > settings.bound_tolerance {
                                 met = false;
                                 *aim = (*aim / (1.0 + (2.0 * excess).min(0.1))).max(1.0);
@@ -522,8 +523,9 @@ impl ConvexSolver for AdmmSolver {
         match rule {
             // every bound holds: c_j ≥ the distortion tet j has in every image
             BoundRule::Learned { .. } => {
-                for (c, d) in bounds.iter_mut().zip(tet_distortion(&step.gradients)) {
-                    if d.is_finite() {
+                let over = distortion_over(&step.gradients, &bounds, 1.0);
+                for (c, d) in bounds.iter_mut().zip(over) {
+                    if let Some(d) = d.filter(|d| d.is_finite()) {
                         *c = c.max(d);
                     }
                 }
@@ -551,22 +553,30 @@ impl ConvexSolver for AdmmSolver {
     }
 }
 
-/// Per tet, max over images of max(σmax, 1/σmin) (∞ for a flip).
-fn tet_distortion(gradients: &[Vec<Matrix3<f64>>]) -> Vec<f64> {
-    let tets = gradients.first().map_or(0, Vec::len);
-    (0..tets)
-        .into_par_iter()
-        .map(|j| {
-            gradients
-                .iter()
-                .map(|a| {
-                    if a[j].determinant() <= 0.0 {
-                        f64::INFINITY
-                    } else {
-                        distortion(&a[j])
-                    }
-                })
-                .fold(0.0, f64::max)
+/// Per tet j, nothing when every image's A_ij is within `slack` · c_j, else
+/// the max over images of max(σmax, 1/σmin) (∞ for a flip). Only the tets
+/// outside are decomposed: on a 1,567-tet `prior` fit, decomposing every
+/// tet at every bound check took a quarter of the time.
+fn distortion_over(gradients: &[Vec<Matrix3<f64>>], bounds: &[f64], slack: f64) -> Vec<Option<f64>> {
+    bounds
+        .par_iter()
+        .enumerate()
+        .map(|(j, &c)| {
+            if gradients.iter().all(|a| within_bound(&a[j], c * slack)) {
+                return None;
+            }
+            Some(
+                gradients
+                    .iter()
+                    .map(|a| {
+                        if a[j].determinant() <= 0.0 {
+                            f64::INFINITY
+                        } else {
+                            distortion(&a[j])
+                        }
+                    })
+                    .fold(0.0, f64::max),
+            )
         })
         .collect()
 }
