@@ -159,7 +159,10 @@ fn the_entrypoint_starts_and_answers_the_healthcheck() {
         "the server listens where the HEALTHCHECK asks"
     );
     assert!(runtime.iter().any(|l| l == &format!("EXPOSE {port}")));
-    assert!(runtime.iter().any(|l| l.contains("\"/data\"")), "a /data volume");
+    assert!(
+        runtime.iter().any(|l| l.contains("\"/data\"")),
+        "a /data volume"
+    );
 
     let dir = tempfile::tempdir().unwrap();
     let tokens = dir.path().join("tokens");

@@ -109,7 +109,9 @@ impl Tx {
 
 /// The cache's lock; a panic elsewhere while holding it leaves plain data.
 fn lock(cache: &Mutex<JobCache>) -> MutexGuard<'_, JobCache> {
-    cache.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    cache
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 impl Db {

@@ -248,7 +248,10 @@ impl Iteration<'_, '_> {
         // over-relaxed αA + (1 − α)Z (Boyd et al. 2011, §3.4.3)
         let alpha = self.relaxation;
         let relaxed = |a: &Matrix3<f64>, z: &Split| {
-            (a * alpha + z.p * (1.0 - alpha), a * alpha + z.q * (1.0 - alpha))
+            (
+                a * alpha + z.p * (1.0 - alpha),
+                a * alpha + z.q * (1.0 - alpha),
+            )
         };
         let mut next = state.to_vec();
         let sums = next
@@ -557,7 +560,11 @@ impl ConvexSolver for AdmmSolver {
 /// the max over images of max(σmax, 1/σmin) (∞ for a flip). Only the tets
 /// outside are decomposed: on a 1,567-tet `prior` fit, decomposing every
 /// tet at every bound check took a quarter of the time.
-fn distortion_over(gradients: &[Vec<Matrix3<f64>>], bounds: &[f64], slack: f64) -> Vec<Option<f64>> {
+fn distortion_over(
+    gradients: &[Vec<Matrix3<f64>>],
+    bounds: &[f64],
+    slack: f64,
+) -> Vec<Option<f64>> {
     bounds
         .par_iter()
         .enumerate()
