@@ -178,6 +178,11 @@ pub fn is_positive_definite(a: &Matrix3<f64>) -> bool {
     a[(0, 0)] > 0.0 && minor2 > 0.0 && a.determinant() > 0.0
 }
 
+/// Whether σmax(x) < c, without a decomposition: c²I − xᵀx ≻ 0.
+pub fn norm_below(x: &Matrix3<f64>, c: f64) -> bool {
+    is_positive_definite(&(Matrix3::identity() * (c * c) - x.transpose() * x))
+}
+
 /// A unit vector perpendicular to the unit vector `u`.
 fn any_perpendicular(u: &Vector3<f64>) -> Vector3<f64> {
     let axis = if u.x.abs() < 0.6 {

@@ -5,10 +5,13 @@
 //! token paths moved to a temporary directory and its port to a free one),
 //! starts the server and answers the HEALTHCHECK's request with 200.
 
-use std::io::{BufRead, BufReader, Read, Write};
+mod common;
+
+use common::spawn_server;
+use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::{Component, Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -135,6 +138,7 @@ fn the_build_stage_copies_what_the_build_embeds() {
     }
 }
 
+#[cfg(feature = "service")]
 #[test]
 fn the_entrypoint_starts_and_answers_the_healthcheck() {
     let runtime = stage(1);
@@ -186,20 +190,11 @@ fn the_entrypoint_starts_and_answers_the_healthcheck() {
             }
         })
         .collect();
-    let mut server = Command::new(env!("CARGO_BIN_EXE_fauna"))
-        .args(&moved)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("fauna starts");
-    let mut line = String::new();
-    BufReader::new(server.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let reply = line
-        .trim()
-        .rsplit("http://")
-        .next()
+    let (mut server, base) = spawn_server(&moved, Stdio::piped());
+    let reply = base
+        .as_deref()
+        .ok()
+        .and_then(|base| base.strip_prefix("http://"))
         .and_then(|addr| TcpStream::connect(addr).ok())
         .map(|mut stream| {
             write!(
@@ -215,8 +210,7 @@ fn the_entrypoint_starts_and_answers_the_healthcheck() {
     let mut stderr = String::new();
     let _ = server.stderr.take().unwrap().read_to_string(&mut stderr);
     let _ = server.wait();
-    let reply =
-        reply.unwrap_or_else(|| panic!("the server printed no address: {line:?}; {stderr}"));
+    let reply = reply.unwrap_or_else(|| panic!("the server did not start ({base:?}): {stderr}"));
     assert!(
         reply.starts_with("HTTP/1.1 200"),
         "GET /{path}: {}",

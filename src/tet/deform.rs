@@ -3,7 +3,7 @@
 //! with normalised volume weights w_j = vol_j / Σ vol.
 
 use super::TetMesh;
-use crate::mat3::{is_positive_definite, Svd3};
+use crate::mat3::{is_positive_definite, norm_below, Svd3};
 use crate::mesh::Vec3;
 use nalgebra::Matrix3;
 use nalgebra_sparse::{CooMatrix, CsrMatrix};
@@ -90,10 +90,9 @@ impl DeformationGradient {
 /// Whether det A > 0 and [`distortion`]`(A) < c`, without a decomposition:
 /// σmax < c ⟺ c²I − AᵀA ≻ 0 and σmin > 1/c ⟺ AᵀA − I/c² ≻ 0 (Sylvester).
 pub fn within_bound(a: &Matrix3<f64>, c: f64) -> bool {
-    let gram = a.transpose() * a;
     a.determinant() > 0.0
-        && is_positive_definite(&(Matrix3::identity() * (c * c) - gram))
-        && is_positive_definite(&(gram - Matrix3::identity() / (c * c)))
+        && norm_below(a, c)
+        && is_positive_definite(&(a.transpose() * a - Matrix3::identity() / (c * c)))
 }
 
 /// max(σmax(A), 1/σmin(A)): how far A is from a rotation in the paper's

@@ -10,8 +10,10 @@ use fauna::solve::admm::AdmmSolver;
 use fauna::synth::views::look_at;
 use fauna::synth::{generate, SynthDataset, SynthParams};
 use nalgebra::UnitQuaternion;
+use std::ffi::OsStr;
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::AtomicBool;
 use std::sync::OnceLock;
 
@@ -21,6 +23,27 @@ pub fn fauna(args: &[&str]) -> Output {
         .args(args)
         .output()
         .expect("fauna runs")
+}
+
+/// Starts `fauna` with `args`, a `serve` command line, and returns the child
+/// and the base URL (`http://127.0.0.1:PORT`) its first line announces, or
+/// that line when it is not the announcement.
+pub fn spawn_server<S: AsRef<OsStr>>(args: &[S], stderr: Stdio) -> (Child, Result<String, String>) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_fauna"))
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(stderr)
+        .spawn()
+        .expect("fauna starts");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().expect("piped stdout"))
+        .read_line(&mut line)
+        .expect("reading fauna's stdout");
+    let base = match line.trim().strip_prefix("fauna serve: listening on ") {
+        Some(base) => Ok(base.to_string()),
+        None => Err(line),
+    };
+    (child, base)
 }
 
 /// `../shared/data` (or `$FAUNA_DATA`): the reference meshes, never committed.

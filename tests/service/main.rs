@@ -4,15 +4,17 @@
 
 #![cfg(all(feature = "service", feature = "tetgen"))]
 
+#[path = "../common/mod.rs"]
+mod common;
 mod harness;
 
+use common::spawn_server;
 use fauna::mesh::io::{read_mesh_bytes, MeshFormat, ReadOptions};
 use fauna::service::db::{self, jobs};
 use fauna::service::store::sha256_hex;
 use harness::*;
 use serde_json::{json, Value};
 use std::collections::BTreeSet;
-use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 
 #[test]
@@ -337,9 +339,11 @@ async fn results_are_byte_identical_to_fauna_fit() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_killed_server_requeues_its_running_job_after_restart() {
     let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("fauna.db").display().to_string();
+    let data = dir.path().join("data").display().to_string();
     let spawn = || {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_fauna"))
-            .args([
+        let (child, base) = spawn_server(
+            &[
                 "serve",
                 "--addr",
                 "127.0.0.1:0",
@@ -349,24 +353,14 @@ async fn a_killed_server_requeues_its_running_job_after_restart() {
                 "--lease-secs",
                 "30",
                 "--db",
-            ])
-            .arg(dir.path().join("fauna.db"))
-            .arg("--data-dir")
-            .arg(dir.path().join("data"))
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let addr = line
-            .trim()
-            .strip_prefix("fauna serve: listening on ")
-            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-            .to_string();
-        (child, Api::new(&addr))
+                &db,
+                "--data-dir",
+                &data,
+            ],
+            Stdio::null(),
+        );
+        let base = base.unwrap_or_else(|line| panic!("unexpected first line {line:?}"));
+        (child, Api::new(&base))
     };
     let (mut first, api) = spawn();
     let tid = api.upload_template("quad", TARGET_TETS).await["id"]

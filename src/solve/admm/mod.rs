@@ -247,12 +247,6 @@ impl Iteration<'_, '_> {
         // 2.–3. (P, Q, s)-step and dual update, per tet, on the
         // over-relaxed αA + (1 − α)Z (Boyd et al. 2011, §3.4.3)
         let alpha = self.relaxation;
-        let relaxed = |a: &Matrix3<f64>, z: &Split| {
-            (
-                a * alpha + z.p * (1.0 - alpha),
-                a * alpha + z.q * (1.0 - alpha),
-            )
-        };
         let mut next = state.to_vec();
         let sums = next
             .par_chunks_mut(images)
@@ -268,8 +262,9 @@ impl Iteration<'_, '_> {
                 };
                 scratch.clear();
                 for (i, split) in tet.iter().enumerate() {
-                    let (ap, aq) = relaxed(&gradients[i][j], split);
-                    let (xp, xq) = (ap + split.dual_p, aq + split.dual_q);
+                    let a = gradients[i][j] * alpha;
+                    let xp = a + split.p * (1.0 - alpha) + split.dual_p;
+                    let xq = a + split.q * (1.0 - alpha) + split.dual_q;
                     scratch.spectral.push(SpectralPart::of(&xp, floor));
                     scratch
                         .cone
@@ -289,11 +284,11 @@ impl Iteration<'_, '_> {
                 let mut sums = Residuals::default();
                 for (i, split) in tet.iter_mut().enumerate() {
                     let a = gradients[i][j];
-                    let (ap, aq) = relaxed(&a, split);
                     let p = scratch.spectral[i].project(&scratch.xp[i], *c);
                     let q = scratch.cone[i].project(&scratch.xq[i], rotation(i), 1.0 / *c);
-                    split.dual_p += ap - p;
-                    split.dual_q += aq - q;
+                    // W + Â − P, with Â + W the point just projected
+                    split.dual_p = scratch.xp[i] - p;
+                    split.dual_q = scratch.xq[i] - q;
                     sums = sums
                         + Residuals {
                             primal: weight * ((a - p).norm_squared() + (a - q).norm_squared()),

@@ -16,7 +16,7 @@
 //! ‖Ax‖ ≥ xᵀRᵀAx ≥ 1/c for unit x, every A in K(R, c) has
 //! 1/c ≤ σmin ≤ σmax ≤ c and det A > 0: the bound of the paper, with no flips.
 
-use crate::mat3::{is_positive_definite, Svd3, SymmetricEigen3};
+use crate::mat3::{is_positive_definite, norm_below, Svd3, SymmetricEigen3};
 use nalgebra::Matrix3;
 
 /// One tet's spectral copy X: its SVD, or nothing when X lies inside the
@@ -28,10 +28,7 @@ pub struct SpectralPart(Option<Svd3>);
 impl SpectralPart {
     /// `floor`: the smallest c that `project` will be called with.
     pub fn of(x: &Matrix3<f64>, floor: f64) -> SpectralPart {
-        // σmax(X) < c ⟺ c² I − XᵀX ≻ 0
-        let inside =
-            is_positive_definite(&(Matrix3::identity() * (floor * floor) - x.transpose() * x));
-        SpectralPart((!inside).then(|| Svd3::new(x)))
+        SpectralPart((!norm_below(x, floor)).then(|| Svd3::new(x)))
     }
 
     /// The singular values that may exceed a bound (none when inside).
