@@ -19,8 +19,15 @@ pub struct SymmetricEigen3 {
 impl SymmetricEigen3 {
     /// The eigendecomposition of the symmetric part of `a`.
     pub fn new(a: &Matrix3<f64>) -> SymmetricEigen3 {
-        let mut m = (a + a.transpose()) * 0.5;
-        let mut v = Matrix3::identity();
+        SymmetricEigen3::from_start(a, &Matrix3::identity())
+    }
+
+    /// The same, with Jacobi started from the rotation `start`: the
+    /// eigenvectors of a nearby matrix leave Vᵀ sym(a) V nearly diagonal, so
+    /// a sweep or two finish it.
+    pub fn from_start(a: &Matrix3<f64>, start: &Matrix3<f64>) -> SymmetricEigen3 {
+        let mut m = start.transpose() * ((a + a.transpose()) * 0.5) * start;
+        let mut v = *start;
         for _sweep in 0..64 {
             if m[(0, 1)] == 0.0 && m[(0, 2)] == 0.0 && m[(1, 2)] == 0.0 {
                 break;
@@ -107,8 +114,15 @@ impl Svd3 {
     /// V of the columns of B = XV until they are orthogonal to working
     /// precision, then σ_k = ‖b_k‖ and U from Gram–Schmidt on B.
     pub fn signed(x: &Matrix3<f64>) -> Svd3 {
-        let mut b = *x;
-        let mut v = Matrix3::identity();
+        Svd3::signed_from(x, &Matrix3::identity())
+    }
+
+    /// The same, with the rotations started from the rotation `start`: the
+    /// right singular vectors of a nearby matrix leave the columns of XV
+    /// nearly orthogonal, so a sweep or two finish them.
+    pub fn signed_from(x: &Matrix3<f64>, start: &Matrix3<f64>) -> Svd3 {
+        let mut b = x * start;
+        let mut v = *start;
         for _sweep in 0..32 {
             let mut rotated = false;
             for (p, q) in [(0, 1), (0, 2), (1, 2)] {
@@ -162,7 +176,12 @@ impl Svd3 {
 
     /// The SVD with σ ≥ 0 (U a reflection when det X < 0).
     pub fn new(x: &Matrix3<f64>) -> Svd3 {
-        let mut svd = Svd3::signed(x);
+        Svd3::from_start(x, &Matrix3::identity())
+    }
+
+    /// [`Svd3::new`] started from `start`, as in [`Svd3::signed_from`].
+    pub fn from_start(x: &Matrix3<f64>, start: &Matrix3<f64>) -> Svd3 {
+        let mut svd = Svd3::signed_from(x, start);
         if svd.sigma.z < 0.0 {
             svd.sigma.z = -svd.sigma.z;
             svd.u.column_mut(2).neg_mut();
@@ -272,16 +291,27 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         for (x, _) in cases(&mut rng) {
             let a = x.transpose() + x;
-            let e = SymmetricEigen3::new(&a);
-            assert!(is_rotation(&e.vectors));
-            let back = e.vectors * Matrix3::from_diagonal(&e.values) * e.vectors.transpose();
-            assert!((back - a).norm() <= 1e-13 * a.norm().max(1e-300), "{a}");
-            assert!(e.values[0] >= e.values[1] && e.values[1] >= e.values[2]);
-            let mut reference: Vec<f64> = a.symmetric_eigenvalues().iter().copied().collect();
-            reference.sort_by(|p, q| q.total_cmp(p));
-            for (value, expected) in e.values.iter().zip(&reference) {
-                assert!((value - expected).abs() <= 1e-13 * a.norm().max(1e-300));
+            let start = random_rotation(&mut rng);
+            let cold = SymmetricEigen3::new(&a);
+            for e in [cold, SymmetricEigen3::from_start(&a, &start)] {
+                check_eigen(&a, &e);
             }
+            // from a nearby matrix's vectors, as the solver starts it
+            let nearby = SymmetricEigen3::new(&(a + Matrix3::identity() * 1e-3 + start * 1e-4));
+            check_eigen(&a, &SymmetricEigen3::from_start(&a, &nearby.vectors));
+        }
+    }
+
+    /// A rotation of eigenvectors reconstructing `a`, with nalgebra's eigenvalues.
+    fn check_eigen(a: &Matrix3<f64>, e: &SymmetricEigen3) {
+        assert!(is_rotation(&e.vectors));
+        let back = e.vectors * Matrix3::from_diagonal(&e.values) * e.vectors.transpose();
+        assert!((back - a).norm() <= 1e-13 * a.norm().max(1e-300), "{a}");
+        assert!(e.values[0] >= e.values[1] && e.values[1] >= e.values[2]);
+        let mut reference: Vec<f64> = a.symmetric_eigenvalues().iter().copied().collect();
+        reference.sort_by(|p, q| q.total_cmp(p));
+        for (value, expected) in e.values.iter().zip(&reference) {
+            assert!((value - expected).abs() <= 1e-13 * a.norm().max(1e-300));
         }
     }
 
@@ -289,39 +319,47 @@ mod tests {
     fn the_signed_svd_reconstructs_with_rotations_and_matches_nalgebra() {
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         for (x, spectrum) in cases(&mut rng) {
-            let svd = Svd3::signed(&x);
-            let scale = x.norm().max(1e-300);
-            assert!(is_rotation(&svd.u) && is_rotation(&svd.v), "{x}");
-            let back = svd.u * Matrix3::from_diagonal(&svd.sigma) * svd.v.transpose();
-            assert!(
-                (back - x).norm() <= 1e-12 * scale,
-                "{x}: {}",
-                (back - x).norm()
-            );
-            let s = svd.sigma;
-            assert!(s[0] >= s[1] && s[1] >= s[2].abs() - 1e-15 * scale);
-            if x.determinant().abs() > 1e-9 * scale.powi(3) {
-                assert_eq!(s[2] < 0.0, x.determinant() < 0.0, "{x}");
+            let start = random_rotation(&mut rng);
+            let nearby = Svd3::signed(&(x + start * 1e-4)).v;
+            for start in [Matrix3::identity(), start, nearby] {
+                check_svd(x, spectrum, &start);
             }
-            let unsigned = Svd3::new(&x);
-            // the constructed spectrum, else nalgebra's (which goes through
-            // XᵀX and so is the less accurate of the two on rank-deficient X)
-            let mut reference: Vec<f64> = match spectrum {
-                Some(known) => known.iter().map(|v| v.abs()).collect(),
-                None => x.singular_values().iter().copied().collect(),
-            };
-            reference.sort_by(|p, q| q.total_cmp(p));
-            for k in 0..3 {
-                let error = (unsigned.sigma[k] - reference[k]).abs();
-                assert!(
-                    error <= 1e-12 * scale,
-                    "{x}: {} vs {reference:?}",
-                    unsigned.sigma
-                );
-            }
-            let back =
-                unsigned.u * Matrix3::from_diagonal(&unsigned.sigma) * unsigned.v.transpose();
-            assert!((back - x).norm() <= 1e-12 * scale);
         }
+    }
+
+    /// Rotations U, V reconstructing x, with its (signed) spectrum.
+    fn check_svd(x: Matrix3<f64>, spectrum: Option<Vector3<f64>>, start: &Matrix3<f64>) {
+        let svd = Svd3::signed_from(&x, start);
+        let scale = x.norm().max(1e-300);
+        assert!(is_rotation(&svd.u) && is_rotation(&svd.v), "{x}");
+        let back = svd.u * Matrix3::from_diagonal(&svd.sigma) * svd.v.transpose();
+        assert!(
+            (back - x).norm() <= 1e-12 * scale,
+            "{x}: {}",
+            (back - x).norm()
+        );
+        let s = svd.sigma;
+        assert!(s[0] >= s[1] && s[1] >= s[2].abs() - 1e-15 * scale);
+        if x.determinant().abs() > 1e-9 * scale.powi(3) {
+            assert_eq!(s[2] < 0.0, x.determinant() < 0.0, "{x}");
+        }
+        let unsigned = Svd3::from_start(&x, start);
+        // the constructed spectrum, else nalgebra's (which goes through
+        // XᵀX and so is the less accurate of the two on rank-deficient X)
+        let mut reference: Vec<f64> = match spectrum {
+            Some(known) => known.iter().map(|v| v.abs()).collect(),
+            None => x.singular_values().iter().copied().collect(),
+        };
+        reference.sort_by(|p, q| q.total_cmp(p));
+        for k in 0..3 {
+            let error = (unsigned.sigma[k] - reference[k]).abs();
+            assert!(
+                error <= 1e-12 * scale,
+                "{x}: {} vs {reference:?}",
+                unsigned.sigma
+            );
+        }
+        let back = unsigned.u * Matrix3::from_diagonal(&unsigned.sigma) * unsigned.v.transpose();
+        assert!((back - x).norm() <= 1e-12 * scale);
     }
 }

@@ -5,18 +5,27 @@
 //!
 //! κ Σⱼ wⱼ ‖A_j(U) − T_j‖²_F + λ Σₖ ‖M U α_k + t − p_k‖² + (v · u_pin − d)²,
 //!
-//! i.e. H x = b with H = κ (Gᵀ W G) ⊗ I₃ + λ Σₖ (α_k α_kᵀ) ⊗ (MᵀM) + e e ⊗ v vᵀ
-//! and `x[3k + r] = U[k][r]`. With κ = 1 and T = R it is the unbounded problem;
-//! the ADMM U-step uses κ = 1 + ρ and T = (R + ρ B) / (1 + ρ). H depends on
-//! the camera, λ and κ only, so it is factored once (sparse Cholesky with a
-//! fill-reducing ordering, faer) and reused for every right-hand side.
+//! i.e. H x = b with H = κ L ⊗ I₃ + λ K ⊗ MᵀM + e eᵀ ⊗ v vᵀ, where
+//! L = Gᵀ W G (the tet mesh's volume-weighted Laplacian) and K = Σₖ α_k α_kᵀ
+//! (the clicks' MLS rows). With κ = 1 and T = R it is the unbounded problem;
+//! the ADMM U-step uses κ = 1 + ρ and T = (R + ρ B) / (1 + ρ).
+//!
+//! In the camera's frame E = [e₁ e₂ v] (the eigenvectors of MᵀM = μ₁e₁e₁ᵀ +
+//! μ₂e₂e₂ᵀ; v, the viewing ray, is its null direction) every term is
+//! diagonal, so H splits into three n × n systems, one per coordinate:
+//! κL + λμ₁K, κL + λμ₂K and κL + e eᵀ. They share one sparsity pattern and
+//! its symbolic Cholesky (fill-reducing ordering, faer); each is factored
+//! once per camera and κ and reused for every right-hand side: three factors
+//! of n × n matrices in place of one of the coupled 3n × 3n system.
 
 use super::{ImageTerm, SolveError};
+use crate::mat3::SymmetricEigen3;
 use crate::mesh::Vec3;
 use crate::tet::deform::DeformationGradient;
+use crate::tet::embed::MlsRow;
 use faer::prelude::Solve;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
-use faer::sparse::{Argsort, Pair, SparseColMat, SparseColMatRef, SymbolicSparseColMat};
+use faer::sparse::{Pair, SparseColMatRef, SymbolicSparseColMat};
 use faer::{Mat, Side};
 use nalgebra::Matrix3;
 
@@ -43,109 +52,46 @@ impl ArapLaplacian {
     }
 }
 
-/// One image's factored system H and the target-independent part of b.
-///
-/// H = κ L + C keeps its two parts on one sparsity pattern with its
-/// symbolic Cholesky: a new κ (ADMM's ρ) costs one numeric factorisation,
-/// and so does a new camera for the same clicked vertices ([`Self::update`]).
+/// One image's three factored coordinate systems (module docs) and the
+/// target-independent part of b.
 #[derive(Debug, Clone)]
 pub struct ImageSystem {
-    /// The (row, col) of every assembled entry, in assembly order.
-    indices: Vec<Pair<usize, usize>>,
+    /// The n × n pattern of L, K and the pin, and its symbolic Cholesky.
     pattern: SymbolicSparseColMat<usize>,
-    order: Argsort<usize>,
     symbolic: SymbolicLlt<usize>,
-    /// (Gᵀ W G) ⊗ I₃ on the pattern.
-    arap: Vec<f64>,
-    /// The positional and pin terms on the pattern.
-    rest: Vec<f64>,
-    factor: Llt<usize, f64>,
-    /// λ Σₖ α_k ⊗ Mᵀ(p_k − t) + e_pin ⊗ v d.
-    base: Mat<f64>,
+    /// L and K on the pattern, and the index of the pin's diagonal entry.
+    laplacian: Vec<f64>,
+    gram: Vec<f64>,
+    pin_slot: usize,
+    /// The clicks' MLS rows and the pinned vertex the pattern was built for.
+    rows: Vec<MlsRow>,
+    pin: usize,
+    camera: CameraFrame,
+    /// The factors of κL + λμ₁K, κL + λμ₂K, κL + e eᵀ.
+    factors: [Llt<usize, f64>; 3],
     kappa: f64,
-}
-
-/// H's entries in assembly order, split into the ARAP and the other terms,
-/// and the target-independent right-hand side.
-struct Assembly {
-    indices: Vec<Pair<usize, usize>>,
-    arap: Vec<f64>,
-    rest: Vec<f64>,
-    base: Mat<f64>,
-}
-
-fn assemble(laplacian: &ArapLaplacian, n: usize, image: &ImageTerm, lambda: f64) -> Assembly {
-    let capacity = 3 * laplacian.entries.len();
-    let mut indices = Vec::with_capacity(capacity);
-    let (mut arap, mut rest) = (Vec::with_capacity(capacity), Vec::with_capacity(capacity));
-    let mut push = |row: usize, col: usize, a: f64, r: f64| {
-        indices.push(Pair::new(row, col));
-        arap.push(a);
-        rest.push(r);
-    };
-    for &(a, c, value) in &laplacian.entries {
-        for r in 0..3 {
-            push(3 * a + r, 3 * c + r, value, 0.0);
-        }
-    }
-    // Positions: λ (α αᵀ) ⊗ (MᵀM) and λ α ⊗ Mᵀ(p − t).
-    let mtm = image.projection.transpose() * image.projection;
-    let mut base = Mat::<f64>::zeros(3 * n, 1);
-    for (row, target) in &image.clicks {
-        let pull = image.projection.transpose() * (target - image.translation);
-        for &(a, alpha_a) in row {
-            let a = a as usize;
-            for r in 0..3 {
-                base[(3 * a + r, 0)] += lambda * alpha_a * pull[r];
-            }
-            for &(c, alpha_c) in row {
-                let c = c as usize;
-                for r in 0..3 {
-                    for s in 0..3 {
-                        push(
-                            3 * a + r,
-                            3 * c + s,
-                            0.0,
-                            lambda * alpha_a * alpha_c * mtm[(r, s)],
-                        );
-                    }
-                }
-            }
-        }
-    }
-    // Pin the depth of one vertex along the viewing ray.
-    let (pin, depth) = (image.pin.0 as usize, image.pin.1);
-    for r in 0..3 {
-        base[(3 * pin + r, 0)] += image.view[r] * depth;
-        for s in 0..3 {
-            push(3 * pin + r, 3 * pin + s, 0.0, image.view[r] * image.view[s]);
-        }
-    }
-    Assembly {
-        indices,
-        arap,
-        rest,
-        base,
-    }
 }
 
 fn singular(e: impl std::fmt::Debug) -> SolveError {
     SolveError::Singular(format!("{e:?}"))
 }
 
-/// `values` (in assembly order) summed onto the pattern.
-fn on_pattern(
+/// The index of entry (row, col) in the values of `pattern` (rows sorted
+/// within each column).
+fn slot(
     pattern: &SymbolicSparseColMat<usize>,
-    order: &Argsort<usize>,
-    values: &[f64],
-) -> Result<Vec<f64>, SolveError> {
-    SparseColMat::new_from_argsort(pattern.clone(), order, values)
-        .map(|m| m.val().to_vec())
-        .map_err(singular)
+    row: usize,
+    col: usize,
+) -> Result<usize, SolveError> {
+    let range = pattern.col_range(col);
+    pattern.row_idx()[range.clone()]
+        .binary_search(&row)
+        .map(|k| range.start + k)
+        .map_err(|_| singular("an entry is missing from its own pattern"))
 }
 
 impl ImageSystem {
-    /// Assembles and factors H for `image` with ARAP weight `kappa`.
+    /// Assembles and factors the systems for `image` with ARAP weight `kappa`.
     pub fn new(
         laplacian: &ArapLaplacian,
         vertices: usize,
@@ -154,52 +100,92 @@ impl ImageSystem {
         kappa: f64,
     ) -> Result<ImageSystem, SolveError> {
         let n = vertices;
-        let assembly = assemble(laplacian, n, image, lambda);
-        let (pattern, order) =
-            SymbolicSparseColMat::try_new_from_indices(3 * n, 3 * n, &assembly.indices)
-                .map_err(singular)?;
-        let arap = on_pattern(&pattern, &order, &assembly.arap)?;
-        let rest = on_pattern(&pattern, &order, &assembly.rest)?;
+        let rows: Vec<MlsRow> = image.clicks.iter().map(|(row, _)| row.clone()).collect();
+        let pin = image.pin.0 as usize;
+        let mut gram_entries = Vec::new();
+        for row in &rows {
+            for &(a, alpha_a) in row {
+                for &(c, alpha_c) in row {
+                    gram_entries.push((a as usize, c as usize, alpha_a * alpha_c));
+                }
+            }
+        }
+        let indices: Vec<Pair<usize, usize>> = laplacian
+            .entries
+            .iter()
+            .chain(&gram_entries)
+            .map(|&(a, c, _)| Pair::new(a, c))
+            .chain([Pair::new(pin, pin)])
+            .collect();
+        let (pattern, _) =
+            SymbolicSparseColMat::try_new_from_indices(n, n, &indices).map_err(singular)?;
+        let on_pattern = |entries: &[(usize, usize, f64)]| -> Result<Vec<f64>, SolveError> {
+            let mut values = vec![0.0; pattern.row_idx().len()];
+            for &(a, c, value) in entries {
+                values[slot(&pattern, a, c)?] += value;
+            }
+            Ok(values)
+        };
+        let (laplacian, gram) = (on_pattern(&laplacian.entries)?, on_pattern(&gram_entries)?);
+        let pin_slot = slot(&pattern, pin, pin)?;
         let symbolic = SymbolicLlt::try_new(pattern.as_ref(), Side::Lower).map_err(singular)?;
-        let factor = factorize(&pattern, &symbolic, &arap, &rest, kappa)?;
+        let camera = CameraFrame::of(image, lambda, n)?;
+        let factors = factorize(
+            &pattern,
+            &symbolic,
+            (&laplacian, &gram, pin_slot),
+            &camera,
+            kappa,
+        )?;
         Ok(ImageSystem {
-            indices: assembly.indices,
             pattern,
-            order,
             symbolic,
-            arap,
-            rest,
-            factor,
-            base: assembly.base,
+            laplacian,
+            gram,
+            pin_slot,
+            rows,
+            pin,
+            camera,
+            factors,
             kappa,
         })
     }
 
-    /// Re-assembles and refactors H for a new camera (or λ, κ) of the same
-    /// mesh, keeping the symbolic factorisation when the clicked vertices and
-    /// the pin are those it was built for.
+    /// Refactors the systems for a new camera (or λ, κ) of the same mesh.
+    /// The pattern and its symbolic factorisation are kept when the clicks
+    /// and the pin are those it was built for; otherwise the system is built
+    /// anew from `laplacian`, which is called only then.
     pub fn update(
         &mut self,
-        laplacian: &ArapLaplacian,
+        laplacian: impl FnOnce() -> ArapLaplacian,
         image: &ImageTerm,
         lambda: f64,
         kappa: f64,
     ) -> Result<(), SolveError> {
-        let n = self.base.nrows() / 3;
-        let assembly = assemble(laplacian, n, image, lambda);
-        if assembly.indices != self.indices {
-            *self = ImageSystem::new(laplacian, n, image, lambda, kappa)?;
+        let same = image.pin.0 as usize == self.pin
+            && image.clicks.len() == self.rows.len()
+            && image
+                .clicks
+                .iter()
+                .zip(&self.rows)
+                .all(|((row, _), kept)| row == kept);
+        if !same {
+            *self = ImageSystem::new(&laplacian(), self.camera.base.nrows(), image, lambda, kappa)?;
             return Ok(());
         }
-        self.arap = on_pattern(&self.pattern, &self.order, &assembly.arap)?;
-        self.rest = on_pattern(&self.pattern, &self.order, &assembly.rest)?;
-        self.base = assembly.base;
+        self.camera = CameraFrame::of(image, lambda, self.camera.base.nrows())?;
         self.set_kappa(kappa)
     }
 
-    /// Refactors H for a new ARAP weight `kappa` (same pattern).
+    /// Refactors the systems for a new ARAP weight `kappa` (same pattern).
     pub fn set_kappa(&mut self, kappa: f64) -> Result<(), SolveError> {
-        self.factor = factorize(&self.pattern, &self.symbolic, &self.arap, &self.rest, kappa)?;
+        self.factors = factorize(
+            &self.pattern,
+            &self.symbolic,
+            (&self.laplacian, &self.gram, self.pin_slot),
+            &self.camera,
+            kappa,
+        )?;
         self.kappa = kappa;
         Ok(())
     }
@@ -210,21 +196,29 @@ impl ImageSystem {
         gradient: &DeformationGradient,
         targets: &[Matrix3<f64>],
     ) -> Result<Vec<Vec3>, SolveError> {
-        let mut b = self.base.clone();
         // κ Gᵀ W T: row (j, c) of G meets column c of T_j.
+        let mut pull = vec![Vec3::zeros(); self.camera.base.nrows()];
         for (row, lane) in gradient.operator.row_iter().enumerate() {
             let (j, c) = (row / 3, row % 3);
-            let scale = self.kappa * gradient.weights[j];
-            let column = targets[j].column(c) * scale;
+            let column = targets[j].column(c) * (self.kappa * gradient.weights[j]);
             for (&k, &g) in lane.col_indices().iter().zip(lane.values()) {
-                for r in 0..3 {
-                    b[(3 * k + r, 0)] += g * column[r];
-                }
+                pull[k] += column * g;
             }
         }
-        let x = self.factor.solve(&b);
-        let u: Vec<Vec3> = (0..b.nrows() / 3)
-            .map(|k| Vec3::new(x[(3 * k, 0)], x[(3 * k + 1, 0)], x[(3 * k + 2, 0)]))
+        // into the frame, onto the camera's part
+        let to_frame = self.camera.frame.transpose();
+        let mut b = self.camera.base.clone();
+        for (k, p) in pull.iter().enumerate() {
+            let p = to_frame * p;
+            for r in 0..3 {
+                b[(k, r)] += p[r];
+            }
+        }
+        for (axis, factor) in self.factors.iter().enumerate() {
+            factor.solve_in_place(b.as_mut().col_mut(axis).as_mat_mut());
+        }
+        let u: Vec<Vec3> = (0..b.nrows())
+            .map(|k| self.camera.frame * Vec3::new(b[(k, 0)], b[(k, 1)], b[(k, 2)]))
             .collect();
         if u.iter().any(|p| !p.iter().all(|c| c.is_finite())) {
             return Err(SolveError::Singular("the solution is not finite".into()));
@@ -233,15 +227,73 @@ impl ImageSystem {
     }
 }
 
-/// The numeric Cholesky factor of κ `arap` + `rest` on `pattern`.
+/// One camera in the terms of the coordinate systems.
+#[derive(Debug, Clone)]
+struct CameraFrame {
+    /// [e₁ e₂ v] (columns), a rotation.
+    frame: Matrix3<f64>,
+    /// λμ₁, λμ₂: the positional weights along e₁, e₂.
+    weights: [f64; 2],
+    /// λ Σₖ α_k Eᵀ Mᵀ(p_k − t) + e_pin (0, 0, d): n × 3, in the frame.
+    base: Mat<f64>,
+}
+
+impl CameraFrame {
+    fn of(image: &ImageTerm, lambda: f64, n: usize) -> Result<CameraFrame, SolveError> {
+        let mtm = image.projection.transpose() * image.projection;
+        let eigen = SymmetricEigen3::new(&mtm);
+        let mut frame = eigen.vectors;
+        // the null direction of M is the viewing ray, up to its sign
+        let along = frame.column(2).dot(&image.view);
+        if along.abs() < 1.0 - 1e-9 {
+            return Err(SolveError::Solver(
+                "the viewing direction is not the camera's null direction".into(),
+            ));
+        }
+        if along < 0.0 {
+            frame.column_mut(2).neg_mut();
+            frame.column_mut(1).neg_mut();
+        }
+        let mut base = Mat::zeros(n, 3);
+        for (row, target) in &image.clicks {
+            let pull = frame.transpose()
+                * (image.projection.transpose() * (target - image.translation))
+                * lambda;
+            for &(a, alpha) in row {
+                for r in 0..2 {
+                    base[(a as usize, r)] += alpha * pull[r];
+                }
+            }
+        }
+        base[(image.pin.0 as usize, 2)] += image.pin.1;
+        Ok(CameraFrame {
+            frame,
+            weights: [lambda * eigen.values[0], lambda * eigen.values[1]],
+            base,
+        })
+    }
+}
+
+/// The factors of κL + λμ₁K, κL + λμ₂K and κL + e eᵀ on `pattern`.
 fn factorize(
     pattern: &SymbolicSparseColMat<usize>,
     symbolic: &SymbolicLlt<usize>,
-    arap: &[f64],
-    rest: &[f64],
+    (laplacian, gram, pin_slot): (&[f64], &[f64], usize),
+    camera: &CameraFrame,
     kappa: f64,
-) -> Result<Llt<usize, f64>, SolveError> {
-    let values: Vec<f64> = arap.iter().zip(rest).map(|(a, r)| kappa * a + r).collect();
-    let matrix = SparseColMatRef::new(pattern.as_ref(), &values);
-    Llt::try_new_with_symbolic(symbolic.clone(), matrix, Side::Lower).map_err(singular)
+) -> Result<[Llt<usize, f64>; 3], SolveError> {
+    let factor = |axis: usize| {
+        let mut values: Vec<f64> = match axis {
+            2 => laplacian.iter().map(|l| kappa * l).collect(),
+            _ => (laplacian.iter().zip(gram))
+                .map(|(l, k)| kappa * l + camera.weights[axis] * k)
+                .collect(),
+        };
+        if axis == 2 {
+            values[pin_slot] += 1.0;
+        }
+        let matrix = SparseColMatRef::new(pattern.as_ref(), &values);
+        Llt::try_new_with_symbolic(symbolic.clone(), matrix, Side::Lower).map_err(singular)
+    };
+    Ok([factor(0)?, factor(1)?, factor(2)?])
 }

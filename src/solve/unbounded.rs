@@ -102,40 +102,56 @@ mod tests {
     fn the_solution_is_a_stationary_point_of_the_energy() {
         let mesh = cube();
         let gradient = DeformationGradient::new(&mesh).unwrap();
-        let (projection, view) = orthographic(&Matrix3::identity());
-        // pull one corner away: a non-rigid target
-        let clicks = vec![
-            (vec![(0, 1.0)], Vector2::new(0.0, 0.0)),
-            (vec![(7, 1.0)], Vector2::new(3.0, 3.0)),
-            (vec![(3, 0.5), (5, 0.5)], Vector2::new(2.0, 1.0)),
+        // an orthographic camera, and a turned one with non-square pixels
+        // (its frame is not the world's, so the coordinates couple in world)
+        let turned = *Rotation3::from_euler_angles(0.7, -0.4, 1.9).matrix();
+        let (skew, skew_view) = orthographic(&turned);
+        let cameras = [
+            orthographic(&Matrix3::identity()),
+            (
+                Matrix2x3::from_rows(&[skew.row(0) * 1.3, skew.row(1) * 0.6]),
+                skew_view,
+            ),
         ];
-        let image = ImageTerm {
-            projection,
-            translation: Vector2::zeros(),
-            view,
-            pin: (0, 0.0),
-            clicks,
-            rotations: vec![Matrix3::identity(); mesh.tets.len()],
-        };
-        let problem = ConvexProblem {
-            gradient: &gradient,
-            images: vec![image],
-            lambda: 10.0,
-            bounds: Bounds::None,
-        };
-        let u = LeastSquaresSolver.solve(&problem, &[]).unwrap().vertices;
-        let f = |u: &[Vec<Vec3>]| problem.energy(u, None).total;
-        let base = f(&u);
-        for k in 0..mesh.vertices.len() {
-            for r in 0..3 {
-                let mut moved = u.clone();
-                moved[0][k][r] += 1e-4;
-                // a minimum: no coordinate step lowers f (the pin term is ≥ 0 and
-                // zero at the solution, so it is left out of `energy` safely)
-                assert!(f(&moved) >= base - 1e-12, "vertex {k} coordinate {r}");
+        for (projection, view) in cameras {
+            // pull one corner away: a non-rigid target
+            let clicks = vec![
+                (vec![(0, 1.0)], Vector2::new(0.0, 0.0)),
+                (vec![(7, 1.0)], Vector2::new(3.0, 3.0)),
+                (vec![(3, 0.5), (5, 0.5)], Vector2::new(2.0, 1.0)),
+            ];
+            let image = ImageTerm {
+                projection,
+                translation: Vector2::new(0.2, -0.1),
+                view,
+                pin: (0, 0.3),
+                clicks,
+                rotations: vec![turned; mesh.tets.len()],
+            };
+            let problem = ConvexProblem {
+                gradient: &gradient,
+                images: vec![image],
+                lambda: 10.0,
+                bounds: Bounds::None,
+            };
+            let u = LeastSquaresSolver.solve(&problem, &[]).unwrap().vertices;
+            let f = |u: &[Vec<Vec3>]| problem.energy(u, None).total;
+            let base = f(&u);
+            assert!((view.dot(&u[0][0]) - 0.3).abs() < 1e-12, "the pin holds");
+            for k in 0..mesh.vertices.len() {
+                for r in 0..3 {
+                    for step in [1e-4, -1e-4] {
+                        let mut moved = u.clone();
+                        moved[0][k][r] += step;
+                        // a minimum: no coordinate step lowers f (the pin term
+                        // is ≥ 0 and zero at the solution, so it is left out
+                        // of `energy` safely)
+                        assert!(f(&moved) >= base - 1e-12, "vertex {k} coordinate {r}");
+                    }
+                }
             }
+            assert!(base > 1e-3, "the target is not reachable rigidly");
         }
-        assert!(base > 1e-3, "the target is not reachable rigidly");
     }
 
     #[test]

@@ -8,7 +8,8 @@
 //! With the objective scaled by N (Σᵢ fᵢ + Nη‖s‖₁), scaled duals W, V and
 //! the penalty ρ_j = ρ w_j (the tets' ARAP weights), one iteration is
 //! 1. U-step, per image, one solve with the prefactored
-//!    (1 + ρ) GᵀWG ⊗ I + λ (positions) + (pin) [`ImageSystem`], targets
+//!    (1 + ρ) GᵀWG ⊗ I + λ (positions) + (pin) [`ImageSystem`] (three
+//!    n × n systems, one per axis of the camera's frame), targets
 //!    (R_ij + ρ B_ij) / (1 + ρ), B_ij = ((P − W) + (Q − V)) / 2;
 //! 2. (P, Q, s)-step, per tet over all images, exact: c_j minimises
 //!    Nη c + ρ_j/2 Σᵢ dist²(Â_ij + W_ij, ball(c)) + dist²(Ã_ij + V_ij, cone(1/c))
@@ -24,10 +25,11 @@
 //!
 //! It stops when the primal residual ‖A − (P, Q)‖ and the dual residual
 //! ρ‖Δ(P, Q)‖ (w-weighted) are below `tolerance` relative to ‖A‖ and ‖ρ(W, V)‖
-//! and every tet meets its bound. A fixed bound c_j that the iterate still
-//! overshoots is aimed a little lower inside the solver, so the returned U
-//! meets the caller's c_j to `bound_tolerance`; a learned c_j is finally
-//! raised to the distortion the tet has, so every returned bound holds.
+//! and every tet meets its bound. Fixed bounds are aimed a margin of about
+//! the tolerance lower, and one the iterate still overshoots is lowered
+//! further, so the returned U meets the caller's c_j to `bound_tolerance`;
+//! a learned c_j is finally raised to the distortion the tet has, so every
+//! returned bound holds.
 //!
 //! ρ follows residual balancing in both directions (the sets are convex, so
 //! lowering it is as safe as raising it; measured on the `prior` ramp, a ρ
@@ -62,6 +64,12 @@ pub struct AdmmSettings {
     pub tolerance: f64,
     /// The largest accepted relative violation of a fixed bound c_j.
     pub bound_tolerance: f64,
+    /// Fixed bounds are aimed `bound_margin` · tolerance · c_j lower (by at
+    /// most half of c_j − 1): an iterate at residual τ overshoots its set by
+    /// about τ, and without the margin most of a `prior` fit's iterations
+    /// (70% on one image × 1,567 tets) went to lowering the aims of the few
+    /// tets still over their bounds after the residuals were small.
+    pub bound_margin: f64,
     pub max_iterations: usize,
     /// Anderson acceleration's memory (0: plain ADMM).
     pub memory: usize,
@@ -82,6 +90,7 @@ impl Default for AdmmSettings {
             max_rho: 1e6,
             tolerance: 1e-4,
             bound_tolerance: 1e-6,
+            bound_margin: 1.0,
             max_iterations: 5000,
             memory: 0,
             relaxation: 1.8,
@@ -125,18 +134,24 @@ impl AdmmSolver {
     }
 }
 
-/// One (image, tet)'s split copies P, Q and their scaled duals W, V.
+/// One (image, tet)'s split copies P, Q and their scaled duals W, V, and
+/// the bases in which their points to project were last decomposed (the
+/// right singular vectors, the eigenvectors of sym(RᵀX)): the next
+/// decompositions start from them.
 #[derive(Debug, Clone, Copy)]
 struct Split {
     p: Matrix3<f64>,
     q: Matrix3<f64>,
     dual_p: Matrix3<f64>,
     dual_q: Matrix3<f64>,
+    basis_p: Matrix3<f64>,
+    basis_q: Matrix3<f64>,
 }
 
 /// The ADMM state, tet-major: split (i, j) at j · N + i.
 type State = Vec<Split>;
 
+/// The iterate (P, Q, W, V) as one vector, for [`Anderson`].
 fn flatten(state: &[Split]) -> Vec<f64> {
     state
         .iter()
@@ -145,16 +160,14 @@ fn flatten(state: &[Split]) -> Vec<f64> {
         .collect()
 }
 
-fn unflatten(values: &[f64]) -> State {
-    values
-        .chunks_exact(36)
-        .map(|v| Split {
-            p: Matrix3::from_column_slice(&v[0..9]),
-            q: Matrix3::from_column_slice(&v[9..18]),
-            dual_p: Matrix3::from_column_slice(&v[18..27]),
-            dual_q: Matrix3::from_column_slice(&v[27..36]),
-        })
-        .collect()
+/// Sets (P, Q, W, V) of `state` from a [`flatten`]ed vector.
+fn unflatten_into(values: &[f64], state: &mut [Split]) {
+    for (v, split) in values.chunks_exact(36).zip(state) {
+        split.p = Matrix3::from_column_slice(&v[0..9]);
+        split.q = Matrix3::from_column_slice(&v[9..18]);
+        split.dual_p = Matrix3::from_column_slice(&v[18..27]);
+        split.dual_q = Matrix3::from_column_slice(&v[27..36]);
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -204,7 +217,6 @@ enum BoundRule<'a> {
 struct Step {
     vertices: Vec<Vec<Vec3>>,
     gradients: Vec<Vec<Matrix3<f64>>>,
-    state: State,
     sums: Residuals,
 }
 
@@ -219,9 +231,10 @@ struct Iteration<'a, 'p> {
 }
 
 impl Iteration<'_, '_> {
-    /// One ADMM iteration from `state`; `bounds` are the c_j of the
-    /// (P, Q)-step: updated for learned bounds, the aimed-at ones for fixed.
-    fn run(&self, state: &[Split], bounds: &mut [f64]) -> Result<Step, SolveError> {
+    /// One ADMM iteration, updating `state` in place; `bounds` are the c_j
+    /// of the (P, Q)-step: updated for learned bounds, the aimed-at ones for
+    /// fixed.
+    fn run(&self, state: &mut [Split], bounds: &mut [f64]) -> Result<Step, SolveError> {
         let (problem, rho) = (self.problem, self.rho);
         let gradient = problem.gradient;
         let (m, images) = (gradient.tets(), problem.images.len());
@@ -247,8 +260,7 @@ impl Iteration<'_, '_> {
         // 2.–3. (P, Q, s)-step and dual update, per tet, on the
         // over-relaxed αA + (1 − α)Z (Boyd et al. 2011, §3.4.3)
         let alpha = self.relaxation;
-        let mut next = state.to_vec();
-        let sums = next
+        let sums = state
             .par_chunks_mut(images)
             .zip(bounds.par_iter_mut())
             .enumerate()
@@ -265,10 +277,12 @@ impl Iteration<'_, '_> {
                     let a = gradients[i][j] * alpha;
                     let xp = a + split.p * (1.0 - alpha) + split.dual_p;
                     let xq = a + split.q * (1.0 - alpha) + split.dual_q;
-                    scratch.spectral.push(SpectralPart::of(&xp, floor));
+                    scratch
+                        .spectral
+                        .push(SpectralPart::of(&xp, floor, &split.basis_p));
                     scratch
                         .cone
-                        .push(ConePart::of(&xq, rotation(i), 1.0 / floor));
+                        .push(ConePart::of(&xq, rotation(i), 1.0 / floor, &split.basis_q));
                     scratch.xp.push(xp);
                     scratch.xq.push(xq);
                 }
@@ -300,6 +314,12 @@ impl Iteration<'_, '_> {
                         };
                     split.p = p;
                     split.q = q;
+                    if let Some(basis) = scratch.spectral[i].basis() {
+                        split.basis_p = *basis;
+                    }
+                    if let Some(basis) = scratch.cone[i].basis() {
+                        split.basis_q = *basis;
+                    }
                 }
                 sums
             })
@@ -307,7 +327,6 @@ impl Iteration<'_, '_> {
         Ok(Step {
             vertices,
             gradients,
-            state: next,
             sums,
         })
     }
@@ -343,6 +362,8 @@ fn cold_state(problem: &ConvexProblem) -> State {
                 q: r,
                 dual_p: Matrix3::zeros(),
                 dual_q: Matrix3::zeros(),
+                basis_p: Matrix3::identity(),
+                basis_q: Matrix3::identity(),
             }
         })
         .collect()
@@ -350,6 +371,24 @@ fn cold_state(problem: &ConvexProblem) -> State {
 
 impl ConvexSolver for AdmmSolver {
     fn solve(
+        &mut self,
+        problem: &ConvexProblem,
+        start: &[Vec<Vec3>],
+    ) -> Result<ConvexSolution, SolveError> {
+        // On a worker of rayon's pool, each iteration's parallel loops fork
+        // inside the pool instead of being injected into it from outside (a
+        // hand-off and a wake-up per loop: 7.5 → 6.4 s on one image × 1,567
+        // tets, `prior`).
+        rayon::scope(|_| self.solve_in_pool(problem, start))
+    }
+
+    fn relax_to(&mut self, accuracy: f64) {
+        self.relaxed = Some(accuracy);
+    }
+}
+
+impl AdmmSolver {
+    fn solve_in_pool(
         &mut self,
         problem: &ConvexProblem,
         _start: &[Vec<Vec3>],
@@ -377,18 +416,19 @@ impl ConvexSolver for AdmmSolver {
             ..self.settings
         };
         let shape = (n, m, images);
-        let laplacian = ArapLaplacian::new(gradient);
         let (rho, mut state, systems) = match self.warm.take() {
             Some(mut warm) if warm.shape == shape => {
                 warm.systems
                     .par_iter_mut()
                     .zip(&problem.images)
                     .try_for_each(|(system, image)| {
-                        system.update(&laplacian, image, problem.lambda, 1.0 + warm.rho)
+                        let laplacian = || ArapLaplacian::new(gradient);
+                        system.update(laplacian, image, problem.lambda, 1.0 + warm.rho)
                     })?;
                 (warm.rho, warm.state, warm.systems)
             }
             _ => {
+                let laplacian = ArapLaplacian::new(gradient);
                 let systems = problem
                     .images
                     .par_iter()
@@ -407,7 +447,14 @@ impl ConvexSolver for AdmmSolver {
             relaxation: settings.relaxation,
         };
         let mut bounds: Vec<f64> = match rule {
-            BoundRule::Fixed(c) => c.to_vec(),
+            BoundRule::Fixed(c) => c
+                .iter()
+                .map(|&c| {
+                    c - (settings.bound_margin * settings.tolerance * c)
+                        .min(0.5 * (c - 1.0))
+                        .max(0.0)
+                })
+                .collect(),
             BoundRule::Learned { floor, .. } => vec![floor; m],
         };
         let mut anderson = Anderson::new(settings.memory);
@@ -419,7 +466,9 @@ impl ConvexSolver for AdmmSolver {
         let mut last: Option<Step> = None;
         while iterations < settings.max_iterations.max(1) {
             iterations += 1;
-            let mut step = iteration.run(&state, &mut bounds)?;
+            // the state before this iteration, for the extrapolation
+            let previous = (settings.memory > 0).then(|| flatten(&state));
+            let step = iteration.run(&mut state, &mut bounds)?;
             let rho = iteration.rho;
             // ‖A − Z‖² + ‖ΔZ‖², non-increasing along plain ADMM (He & Yuan 2015)
             let combined = step.sums.primal + step.sums.change;
@@ -442,7 +491,6 @@ impl ConvexSolver for AdmmSolver {
                 match rule {
                     BoundRule::Learned { .. } => {
                         status = "Solved";
-                        state = std::mem::take(&mut step.state);
                         last = Some(step);
                         break;
                     }
@@ -461,7 +509,6 @@ impl ConvexSolver for AdmmSolver {
                         }
                         if met {
                             status = "Solved";
-                            state = std::mem::take(&mut step.state);
                             last = Some(step);
                             break;
                         }
@@ -469,7 +516,6 @@ impl ConvexSolver for AdmmSolver {
                     }
                 }
             }
-            let mut next = std::mem::take(&mut step.state);
             // residual balancing (Boyd et al. 2011, §3.4.1), every 5 iterations
             let lag = (primal / primal_tol) / (dual / dual_tol).max(1e-300);
             let scale = if lag > 5.0 {
@@ -480,7 +526,7 @@ impl ConvexSolver for AdmmSolver {
                 1.0
             };
             if iterations % 5 == 0 && scale != 1.0 {
-                for split in &mut next {
+                for split in &mut state {
                     split.dual_p /= scale;
                     split.dual_q /= scale;
                 }
@@ -496,10 +542,9 @@ impl ConvexSolver for AdmmSolver {
                 anderson.reset();
                 fallback = None;
                 accelerated = false;
-                state = next;
-            } else {
-                fallback = Some((next.clone(), combined));
-                state = unflatten(&anderson.next(&flatten(&state), flatten(&next)));
+            } else if let Some(previous) = previous {
+                fallback = Some((state.clone(), combined));
+                unflatten_into(&anderson.next(&previous, flatten(&state)), &mut state);
                 accelerated = true;
             }
             last = Some(step);
@@ -544,10 +589,6 @@ impl ConvexSolver for AdmmSolver {
             iterations,
             seconds: start.elapsed().as_secs_f64(),
         })
-    }
-
-    fn relax_to(&mut self, accuracy: f64) {
-        self.relaxed = Some(accuracy);
     }
 }
 

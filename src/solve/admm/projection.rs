@@ -26,9 +26,16 @@ use nalgebra::Matrix3;
 pub struct SpectralPart(Option<Svd3>);
 
 impl SpectralPart {
-    /// `floor`: the smallest c that `project` will be called with.
-    pub fn of(x: &Matrix3<f64>, floor: f64) -> SpectralPart {
-        SpectralPart((!norm_below(x, floor)).then(|| Svd3::new(x)))
+    /// `floor`: the smallest c that `project` will be called with; `start`:
+    /// a guess of X's right singular vectors (a rotation) to start the SVD
+    /// from.
+    pub fn of(x: &Matrix3<f64>, floor: f64, start: &Matrix3<f64>) -> SpectralPart {
+        SpectralPart((!norm_below(x, floor)).then(|| Svd3::from_start(x, start)))
+    }
+
+    /// X's right singular vectors, when it was decomposed.
+    pub fn basis(&self) -> Option<&Matrix3<f64>> {
+        self.0.as_ref().map(|svd| &svd.v)
     }
 
     /// The singular values that may exceed a bound (none when inside).
@@ -57,12 +64,24 @@ impl SpectralPart {
 pub struct ConePart(Option<SymmetricEigen3>);
 
 impl ConePart {
-    /// `ceiling`: the largest γ (= 1/c) that `project` will be called with.
-    pub fn of(x: &Matrix3<f64>, rotation: &Matrix3<f64>, ceiling: f64) -> ConePart {
+    /// `ceiling`: the largest γ (= 1/c) that `project` will be called with;
+    /// `start`: a guess of sym(RᵀX)'s eigenvectors (a rotation) to start the
+    /// decomposition from.
+    pub fn of(
+        x: &Matrix3<f64>,
+        rotation: &Matrix3<f64>,
+        ceiling: f64,
+        start: &Matrix3<f64>,
+    ) -> ConePart {
         let y = rotation.transpose() * x;
         let inside =
             is_positive_definite(&((y + y.transpose()) * 0.5 - Matrix3::identity() * ceiling));
-        ConePart((!inside).then(|| SymmetricEigen3::new(&y)))
+        ConePart((!inside).then(|| SymmetricEigen3::from_start(&y, start)))
+    }
+
+    /// sym(RᵀX)'s eigenvectors, when it was decomposed.
+    pub fn basis(&self) -> Option<&Matrix3<f64>> {
+        self.0.as_ref().map(|eigen| &eigen.vectors)
     }
 
     /// The eigenvalues of sym(RᵀX) that may fall below a γ (none when inside).
@@ -175,6 +194,9 @@ mod tests {
     use rand::rngs::ChaCha8Rng;
     use rand::{RngExt, SeedableRng};
 
+    /// The decompositions' cold start.
+    const I: Matrix3<f64> = Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0);
+
     fn random_matrix(rng: &mut ChaCha8Rng, scale: f64) -> Matrix3<f64> {
         Matrix3::from_fn(|_, _| rng.random_range(-scale..scale))
     }
@@ -197,12 +219,12 @@ mod tests {
             let c = rng.random_range(1.0..2.0);
             // projected for c from a floor below it, and from c itself
             for floor in [1.0, c] {
-                let p = SpectralPart::of(&x, floor).project(&x, c);
+                let p = SpectralPart::of(&x, floor, &I).project(&x, c);
                 assert!(p.singular_values().max() <= c * (1.0 + 1e-12));
-                assert!((SpectralPart::of(&p, floor).project(&p, c) - p).norm() < 1e-12);
-                let q = ConePart::of(&x, &r, 1.0 / floor).project(&x, &r, 1.0 / c);
+                assert!((SpectralPart::of(&p, floor, &I).project(&p, c) - p).norm() < 1e-12);
+                let q = ConePart::of(&x, &r, 1.0 / floor, &I).project(&x, &r, 1.0 / c);
                 assert!(cone_eigenvalue_min(&q, &r) >= 1.0 / c - 1e-12);
-                let again = ConePart::of(&q, &r, 1.0 / floor).project(&q, &r, 1.0 / c);
+                let again = ConePart::of(&q, &r, 1.0 / floor, &I).project(&q, &r, 1.0 / c);
                 assert!((again - q).norm() < 1e-12);
             }
         }
@@ -216,8 +238,8 @@ mod tests {
         let c = 1.3;
         for _ in 0..50 {
             let x = r * 1.6 + random_matrix(&mut rng, 1.0);
-            let p = SpectralPart::of(&x, c).project(&x, c);
-            let q = ConePart::of(&x, &r, 1.0 / c).project(&x, &r, 1.0 / c);
+            let p = SpectralPart::of(&x, c, &I).project(&x, c);
+            let q = ConePart::of(&x, &r, 1.0 / c, &I).project(&x, &r, 1.0 / c);
             for _ in 0..200 {
                 let y = p + random_matrix(&mut rng, 0.3);
                 if y.singular_values().max() <= c {
@@ -260,10 +282,10 @@ mod tests {
                 .collect();
             let (weight, penalty, lower) = (rng.random_range(0.1..10.0), 0.3, 1.01);
             let spectral: Vec<SpectralPart> =
-                xs.iter().map(|x| SpectralPart::of(x, lower)).collect();
+                xs.iter().map(|x| SpectralPart::of(x, lower, &I)).collect();
             let cone: Vec<ConePart> = xs
                 .iter()
-                .map(|x| ConePart::of(x, &r, 1.0 / lower))
+                .map(|x| ConePart::of(x, &r, 1.0 / lower, &I))
                 .collect();
             let objective = |c: f64| {
                 let mut f = penalty * c;
@@ -289,8 +311,8 @@ mod tests {
     #[test]
     fn a_large_penalty_keeps_the_bound_at_its_floor() {
         let x = Matrix3::identity() * 1.5;
-        let spectral = [SpectralPart::of(&x, 1.01)];
-        let cone = [ConePart::of(&x, &Matrix3::identity(), 1.0 / 1.01)];
+        let spectral = [SpectralPart::of(&x, 1.01, &I)];
+        let cone = [ConePart::of(&x, &I, 1.0 / 1.01, &I)];
         assert_eq!(optimal_bound(&spectral, &cone, 1.0, 100.0, 1.01), 1.01);
         // and a tiny one lets it reach the stretch
         let c = optimal_bound(&spectral, &cone, 1.0, 1e-9, 1.01);
