@@ -611,4 +611,64 @@ mod parity {
             compare(name, &problem, &mesh);
         }
     }
+
+    /// Clarabel bounds only the pairs near their bounds at `start`, checks
+    /// the others on the solution and re-solves with the violators: with no
+    /// `start` it bounds every pair, and both must give the same solution.
+    #[test]
+    fn the_working_set_solves_the_whole_problem() {
+        let mesh = small_mesh();
+        let gradient = DeformationGradient::new(&mesh).unwrap();
+        // a pulled corner: only the tets near it reach their bounds
+        let pull = |v: &Vec3| Vector2::new(0.4, 0.3) * (v.x * v.y * v.z).powi(4);
+        let mut pulled = image(
+            &mesh,
+            Matrix3::identity(),
+            &all(&mesh),
+            pull,
+            Matrix3::identity(),
+        );
+        pulled.rotations = varied_rotations(&mesh, Matrix3::identity());
+        for bounds in [
+            Bounds::Fixed(vec![1.05; mesh.tets.len()]),
+            Bounds::Learned {
+                eps: 0.01,
+                eta: 1e-3,
+            },
+        ] {
+            let problem = ConvexProblem {
+                gradient: &gradient,
+                images: vec![pulled.clone()],
+                lambda: 10.0,
+                bounds,
+            };
+            let whole = ClarabelSolver::new().solve(&problem, &[]).unwrap();
+            let start = vec![mesh.vertices.clone()];
+            let working = ClarabelSolver::new().solve(&problem, &start).unwrap();
+            assert!(whole.solved && working.solved);
+            let gap = whole.vertices[0]
+                .iter()
+                .zip(&working.vertices[0])
+                .map(|(a, b)| (a - b).norm())
+                .fold(0.0, f64::max);
+            assert!(
+                gap < 1e-5,
+                "{:?}: the solutions differ by {gap}",
+                problem.bounds
+            );
+            assert!(violation(&problem, &working) <= 1e-6);
+            let energy =
+                |s: &ConvexSolution| problem.energy(&s.vertices, s.bounds.as_deref()).total;
+            assert!((energy(&whole) - energy(&working)).abs() <= 1e-7 * energy(&whole));
+            // the pull leaves tets well inside their bounds, which the
+            // working set leaves out
+            let inside = gradient
+                .apply(&working.vertices[0])
+                .iter()
+                .zip(working.bounds.as_deref().unwrap())
+                .filter(|(a, c)| distortion(a).0 < 1.0 + 0.5 * (*c - 1.0))
+                .count();
+            assert!(inside >= mesh.tets.len() / 10, "{inside} tets inside");
+        }
+    }
 }

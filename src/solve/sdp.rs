@@ -4,12 +4,14 @@
 //!
 //! minimise ½ xᵀPx + qᵀx subject to b − Ax ∈ K.
 //!
-//! Variables x: per image i the block [U_i (3n, vertex k's coordinate r at
-//! 3k + r), Γ_i (m), γ_i (m)], then s (m) for `Bounds::Learned`.
+//! Variables x: every image's U_i (3n, vertex k's coordinate r at 3k + r),
+//! then Γ_ij, γ_ij of every bounded (image, tet) pair (see
+//! [`ClarabelSolver`] for which pairs are), then s_j of the tets with a
+//! bounded pair for `Bounds::Learned` (the others keep s_j = 0).
 //!
-//! Cones K, in this order: one nonnegative cone for c_j − Γ_ij (all i, j) and
-//! s_j ≥ 0, then for every (i, j) the 6×6 LMI [[Γ I, A], [Aᵀ, Γ I]] ⪰ 0
-//! (σmax(A_ij) ≤ Γ_ij), the 3×3 LMI sym(R_ijᵀ A_ij) − γ_ij I ⪰ 0
+//! Cones K, in this order: one nonnegative cone for c_j − Γ_ij (bounded
+//! pairs) and s_j ≥ 0, then for every bounded (i, j) the 6×6 LMI
+//! [[Γ I, A], [Aᵀ, Γ I]] ⪰ 0 (σmax(A_ij) ≤ Γ_ij), the 3×3 LMI sym(R_ijᵀ A_ij) − γ_ij I ⪰ 0
 //! (σmin(A_ij) ≥ γ_ij, with ⪰ as in Lipman 2012 rather than the paper's ⪯) and
 //! the second-order cone ‖(2, γ_ij − c_j)‖ ≤ γ_ij + c_j (γ_ij c_j ≥ 1).
 //!
@@ -21,6 +23,7 @@
 //! The cones are tiny, so OpenBLAS threads only cost: run with
 //! `OPENBLAS_NUM_THREADS=1`.
 
+use super::admm::projection::cone_distortion;
 use super::{Bounds, ConvexProblem, ConvexSolution, ConvexSolver, SolveError};
 use crate::mesh::Vec3;
 use clarabel::algebra::CscMatrix;
@@ -36,13 +39,24 @@ extern crate openblas_src;
 
 /// The `sdp` solver: Clarabel on the whole problem of all images at once.
 ///
-/// Clarabel is an interior-point method, so `start` is not used. Between
-/// calls whose problems have the same sparsity (same mesh, images, clicks,
-/// pins and kind of bounds: the outer iterations of one job) the Clarabel
+/// Clarabel is an interior-point method, so `start` does not start it; it
+/// chooses the working set below. Between calls whose problems have the
+/// same sparsity (same mesh, images, clicks, pins, kind of bounds and
+/// working set: e.g. the outer iterations of a step) the Clarabel
 /// solver is kept and only its data is replaced (`update_P/q/A/b`), which
 /// skips the setup (KKT ordering and symbolic factorisation, about 5% of a
 /// solve at 1,500 tets); Clarabel then keeps the equilibration of the first
 /// problem, which only affects its conditioning.
+///
+/// Only the distortion bounds of a working set of (image, tet) pairs are
+/// given to Clarabel: those past halfway from 1 to their bound at `start`
+/// (all pairs once that is most of them). A solve without some bounds is a
+/// relaxation of the problem, so when its solution has every left-out pair
+/// in its set K(R, c) (to the feasibility tolerance) it is the problem's
+/// solution; otherwise the pairs outside, and those near their bounds, join
+/// the set and Clarabel solves again. The late steps of a `prior` ramp,
+/// with loose bounds, bound a fifth of the tets (1 image × 1,567 tets:
+/// 175 → 107 s).
 ///
 /// `solved` is true for Clarabel's `Solved` and `AlmostSolved`. A finite
 /// last iterate after `MaxIterations`, `MaxTime`, `InsufficientProgress` or
@@ -188,13 +202,62 @@ impl ConvexSolver for ClarabelSolver {
     fn solve(
         &mut self,
         problem: &ConvexProblem,
-        _start: &[Vec<Vec3>],
+        start: &[Vec<Vec3>],
     ) -> Result<ConvexSolution, SolveError> {
         let clock = Instant::now();
         let settings = self.effective_settings();
+        let tolerance = settings.tol_feas.max(1e-7);
         self.objective = None;
-        let program = Program::new(problem)?;
-        let (layout, constant) = (program.layout, program.constant);
+        problem.check_bounded()?;
+        let mut working = ClarabelSolver::first_working_set(problem, start);
+        let mut iterations = 0;
+        loop {
+            let mut round = self.solve_working(problem, &working, settings.clone())?;
+            iterations += round.iterations;
+            if !round.solved || working.extend(problem, &round, tolerance) == 0 {
+                round.iterations = iterations;
+                round.seconds = clock.elapsed().as_secs_f64();
+                return Ok(round);
+            }
+        }
+    }
+
+    fn relax_to(&mut self, accuracy: f64) {
+        self.relaxed = Some(accuracy);
+    }
+}
+
+impl ClarabelSolver {
+    /// The pairs whose distortion at `start` is past halfway to their bound
+    /// (all of them when `start` does not fit the problem, or when most are).
+    fn first_working_set(problem: &ConvexProblem, start: &[Vec<Vec3>]) -> WorkingSet {
+        let m = problem.gradient.tets();
+        let images = problem.images.len();
+        let fits = start.len() == images
+            && start
+                .iter()
+                .all(|u| u.len() == problem.gradient.operator.ncols());
+        let mut working = WorkingSet {
+            tets: m,
+            bounded: vec![!fits; images * m],
+        };
+        if fits {
+            working.add_near(problem, start, None);
+        }
+        working.fill_if_most();
+        working
+    }
+
+    /// One Clarabel solve of `problem` with the bounds of `working` only.
+    fn solve_working(
+        &mut self,
+        problem: &ConvexProblem,
+        working: &WorkingSet,
+        settings: DefaultSettings<f64>,
+    ) -> Result<ConvexSolution, SolveError> {
+        let program = Program::new(problem, working)?;
+        let constant = program.constant;
+        let layout = program.layout.clone();
         let solver = self.prepare(program, settings)?;
         solver.solve();
         let solution = &solver.solution;
@@ -225,12 +288,11 @@ impl ConvexSolver for ClarabelSolver {
         let bounds = match &problem.bounds {
             Bounds::Fixed(c) => c.clone(),
             Bounds::Learned { eps, .. } => (0..layout.tets)
-                .map(|j| 1.0 + eps + x[layout.s(j)])
+                .map(|j| 1.0 + eps + layout.s(j).map_or(0.0, |s| x[s]))
                 .collect(),
             Bounds::None => unreachable!("rejected by Program::new"),
         };
-        let objective = solution.obj_val + constant;
-        let iterations = solution.iterations as usize;
+        let (objective, iterations) = (solution.obj_val + constant, solution.iterations as usize);
         self.objective = Some(objective);
         Ok(ConvexSolution {
             vertices,
@@ -238,47 +300,169 @@ impl ConvexSolver for ClarabelSolver {
             status: format!("{status:?}"),
             solved,
             iterations,
-            seconds: clock.elapsed().as_secs_f64(),
+            seconds: 0.0,
         })
-    }
-
-    fn relax_to(&mut self, accuracy: f64) {
-        self.relaxed = Some(accuracy);
     }
 }
 
-/// Where each variable sits in x.
-#[derive(Debug, Clone, Copy)]
+impl WorkingSet {
+    /// Adds the pairs whose distortion at `vertices` is past halfway from 1
+    /// to their bound (the bounds of `solution`, else the problem's fixed
+    /// ones or 1 + ε); returns how many it added.
+    fn add_near(
+        &mut self,
+        problem: &ConvexProblem,
+        vertices: &[Vec<Vec3>],
+        bounds: Option<&[f64]>,
+    ) -> usize {
+        self.add_where(problem, vertices, bounds, |d, c| d >= 1.0 + 0.5 * (c - 1.0))
+    }
+
+    /// After a solve: when a pair outside the set is not in its convex set
+    /// K(R, c) to `tolerance` (so the solve's relaxation is not the
+    /// problem's optimum), adds every such pair and the pairs near their
+    /// bounds; returns how many it added (0: the solution is the problem's).
+    fn extend(
+        &mut self,
+        problem: &ConvexProblem,
+        solution: &ConvexSolution,
+        tolerance: f64,
+    ) -> usize {
+        let bounds = solution.bounds.as_deref();
+        let outside = self.add_where(problem, &solution.vertices, bounds, |d, c| {
+            d > c * (1.0 + tolerance)
+        });
+        if outside == 0 {
+            return 0;
+        }
+        let before = self.bounded.iter().filter(|&&b| b).count() - outside;
+        self.add_near(problem, &solution.vertices, bounds);
+        self.fill_if_most();
+        self.bounded.iter().filter(|&&b| b).count() - before
+    }
+
+    /// Bounds every pair once most are bounded: a smaller set would save
+    /// little per solve, and a pair it left out would cost a whole re-solve.
+    fn fill_if_most(&mut self) {
+        let bounded = self.bounded.iter().filter(|&&b| b).count();
+        if bounded as f64 > 0.7 * self.bounded.len() as f64 {
+            self.bounded.fill(true);
+        }
+    }
+
+    /// Adds the pairs outside the set for which `select(distortion, bound)`
+    /// holds, the distortion being max(σmax, 1/λmin(sym(RᵀA))) (∞ for
+    /// λmin ≤ 0).
+    fn add_where(
+        &mut self,
+        problem: &ConvexProblem,
+        vertices: &[Vec<Vec3>],
+        bounds: Option<&[f64]>,
+        select: impl Fn(f64, f64) -> bool,
+    ) -> usize {
+        let m = self.tets;
+        let bound = |j: usize| match (&problem.bounds, bounds) {
+            (_, Some(c)) => c[j],
+            (Bounds::Fixed(c), None) => c[j],
+            (Bounds::Learned { eps, .. }, None) => 1.0 + eps,
+            (Bounds::None, None) => f64::INFINITY,
+        };
+        let mut added = 0;
+        for (i, (image, u)) in problem.images.iter().zip(vertices).enumerate() {
+            let gradients = problem.gradient.apply(u);
+            for (j, a) in gradients.iter().enumerate() {
+                let k = i * m + j;
+                if !self.bounded[k] && select(cone_distortion(a, &image.rotations[j]), bound(j)) {
+                    self.bounded[k] = true;
+                    added += 1;
+                }
+            }
+        }
+        added
+    }
+}
+
+/// Where each variable sits in x: every image's U_i, then Γ and γ of
+/// every bounded (image, tet) pair, then s_j of every tet with a bounded
+/// pair (`Bounds::Learned` only).
+#[derive(Debug, Clone)]
 struct Layout {
     images: usize,
     vertices: usize,
     tets: usize,
-    learned: bool,
+    /// Per (i, j) at i · tets + j: the pair's index among the bounded pairs.
+    pair: Vec<Option<usize>>,
+    pairs: usize,
+    /// Per tet: its index among the tets with an s_j.
+    stiff: Vec<Option<usize>>,
+    stiffs: usize,
 }
 
 impl Layout {
-    fn block(&self) -> usize {
-        3 * self.vertices + 2 * self.tets
+    fn new(images: usize, vertices: usize, working: &WorkingSet, learned: bool) -> Layout {
+        let tets = working.tets;
+        let mut pairs = 0;
+        let pair = working
+            .bounded
+            .iter()
+            .map(|&b| {
+                b.then(|| {
+                    pairs += 1;
+                    pairs - 1
+                })
+            })
+            .collect();
+        let mut stiffs = 0;
+        let stiff = (0..tets)
+            .map(|j| {
+                let any = (0..images).any(|i| working.bounded[i * tets + j]);
+                (learned && any).then(|| {
+                    stiffs += 1;
+                    stiffs - 1
+                })
+            })
+            .collect();
+        Layout {
+            images,
+            vertices,
+            tets,
+            pair,
+            pairs,
+            stiff,
+            stiffs,
+        }
     }
     /// Coordinate r of vertex k of U_i.
     fn u(&self, i: usize, k: usize, r: usize) -> usize {
-        i * self.block() + 3 * k + r
+        3 * (i * self.vertices + k) + r
     }
-    /// Γ_ij, the bound on σmax(A_ij).
-    fn upper(&self, i: usize, j: usize) -> usize {
-        i * self.block() + 3 * self.vertices + j
+    /// The index of pair (i, j) among the bounded pairs.
+    fn pair(&self, i: usize, j: usize) -> Option<usize> {
+        self.pair[i * self.tets + j]
     }
-    /// γ_ij, the bound on σmin(A_ij).
-    fn lower(&self, i: usize, j: usize) -> usize {
-        i * self.block() + 3 * self.vertices + self.tets + j
+    /// Γ and γ of the p-th bounded pair: the bounds on σmax and σmin.
+    fn upper(&self, p: usize) -> usize {
+        3 * self.images * self.vertices + 2 * p
     }
-    /// s_j (`Bounds::Learned` only).
-    fn s(&self, j: usize) -> usize {
-        self.images * self.block() + j
+    fn lower(&self, p: usize) -> usize {
+        self.upper(p) + 1
+    }
+    /// s_j, for a tet with a bounded pair in `Bounds::Learned`.
+    fn s(&self, j: usize) -> Option<usize> {
+        self.stiff[j].map(|t| self.upper(self.pairs) + t)
     }
     fn columns(&self) -> usize {
-        self.images * self.block() + if self.learned { self.tets } else { 0 }
+        self.upper(self.pairs) + self.stiffs
     }
+}
+
+/// The (image, tet) pairs whose distortion bounds a solve imposes (the
+/// others are checked on its solution, see [`ClarabelSolver`]).
+#[derive(Debug, Clone, PartialEq)]
+struct WorkingSet {
+    tets: usize,
+    /// Per (i, j) at i · tets + j.
+    bounded: Vec<bool>,
 }
 
 /// An affine expression constant + Σ coefficient · x[column].
@@ -441,17 +625,14 @@ struct Program {
 }
 
 impl Program {
-    fn new(problem: &ConvexProblem) -> Result<Program, SolveError> {
+    /// The program of `problem` with the distortion bounds of the pairs in
+    /// `working` only.
+    fn new(problem: &ConvexProblem, working: &WorkingSet) -> Result<Program, SolveError> {
         let gradient = problem.gradient;
         let (n, m) = (gradient.operator.ncols(), gradient.tets());
         problem.check_bounded()?;
         let learned = matches!(problem.bounds, Bounds::Learned { .. });
-        let layout = Layout {
-            images: problem.images.len(),
-            vertices: n,
-            tets: m,
-            learned,
-        };
+        let layout = Layout::new(problem.images.len(), n, working, learned);
         // The (vertex k, G entry g) pairs of row 3j + c of G:
         // A_j[r][c] = Σ g U[k][r].
         let lane = |j: usize, c: usize| {
@@ -510,36 +691,44 @@ impl Program {
             objective.add_square(share, &e);
         }
 
-        // c_j as an affine expression.
+        // c_j as an affine expression (1 + ε for a tet with no s_j).
         let bound = |j: usize| match &problem.bounds {
             Bounds::Fixed(c) => Affine::constant(c[j]),
-            Bounds::Learned { eps, .. } => Affine::constant(1.0 + eps).with(layout.s(j), 1.0),
+            Bounds::Learned { eps, .. } => {
+                let floor = Affine::constant(1.0 + eps);
+                match layout.s(j) {
+                    Some(s) => floor.with(s, 1.0),
+                    None => floor,
+                }
+            }
             Bounds::None => unreachable!("rejected above"),
         };
         let mut constraints = Constraints::default();
+        let pairs = &layout;
+        let bounded = |i: usize| (0..m).filter_map(move |j| Some((j, pairs.pair(i, j)?)));
         for i in 0..layout.images {
-            for j in 0..m {
+            for (j, p) in bounded(i) {
                 let mut e = bound(j);
-                e.terms.push((layout.upper(i, j), -1.0));
+                e.terms.push((layout.upper(p), -1.0));
                 constraints.push_row(e);
             }
         }
         if let Bounds::Learned { eta, .. } = problem.bounds {
-            for j in 0..m {
-                constraints.push_row(Affine::default().with(layout.s(j), 1.0));
-                objective.q[layout.s(j)] += eta;
+            for s in (0..m).filter_map(|j| layout.s(j)) {
+                constraints.push_row(Affine::default().with(s, 1.0));
+                objective.q[s] += eta;
             }
         }
         constraints
             .cones
             .push(SupportedConeT::NonnegativeConeT(constraints.b.len()));
         for (i, image) in problem.images.iter().enumerate() {
-            for (j, rotation) in image.rotations.iter().enumerate() {
+            for (j, p) in bounded(i) {
                 push_distortion_bounds(
                     &mut constraints,
                     |r, c| entry(i, j, r, c),
-                    rotation,
-                    (layout.upper(i, j), layout.lower(i, j)),
+                    &image.rotations[j],
+                    (layout.upper(p), layout.lower(p)),
                     bound(j),
                 );
             }
