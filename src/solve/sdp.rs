@@ -242,7 +242,8 @@ impl ClarabelSolver {
             bounded: vec![!fits; images * m],
         };
         if fits {
-            working.add_near(problem, start, None);
+            let outside = working.outside(problem, start, None);
+            working.add(&outside, near_bound);
         }
         working.fill_if_most();
         working
@@ -305,17 +306,56 @@ impl ClarabelSolver {
     }
 }
 
+/// Whether distortion `d` is past halfway from 1 to the bound `c`: the
+/// pairs a working set bounds.
+fn near_bound(d: f64, c: f64) -> bool {
+    d >= 1.0 + 0.5 * (c - 1.0)
+}
+
 impl WorkingSet {
-    /// Adds the pairs whose distortion at `vertices` is past halfway from 1
-    /// to their bound (the bounds of `solution`, else the problem's fixed
-    /// ones or 1 + ε); returns how many it added.
-    fn add_near(
-        &mut self,
+    fn bounded_count(&self) -> usize {
+        self.bounded.iter().filter(|&&b| b).count()
+    }
+
+    /// Every pair outside the set at `vertices` as (index, distortion,
+    /// bound): the distortion max(σmax, 1/λmin(sym(RᵀA))) (∞ for λmin ≤ 0),
+    /// the bound from `bounds`, else the problem's fixed one or 1 + ε.
+    fn outside(
+        &self,
         problem: &ConvexProblem,
         vertices: &[Vec<Vec3>],
         bounds: Option<&[f64]>,
-    ) -> usize {
-        self.add_where(problem, vertices, bounds, |d, c| d >= 1.0 + 0.5 * (c - 1.0))
+    ) -> Vec<(usize, f64, f64)> {
+        let m = self.tets;
+        let bound = |j: usize| match (&problem.bounds, bounds) {
+            (_, Some(c)) => c[j],
+            (Bounds::Fixed(c), None) => c[j],
+            (Bounds::Learned { eps, .. }, None) => 1.0 + eps,
+            (Bounds::None, None) => f64::INFINITY,
+        };
+        let mut pairs = Vec::new();
+        for (i, (image, u)) in problem.images.iter().zip(vertices).enumerate() {
+            let row = &self.bounded[i * m..(i + 1) * m];
+            if row.iter().all(|&b| b) {
+                continue;
+            }
+            for (j, a) in problem.gradient.apply(u).iter().enumerate() {
+                if !row[j] {
+                    let d = cone_distortion(a, &image.rotations[j]);
+                    pairs.push((i * m + j, d, bound(j)));
+                }
+            }
+        }
+        pairs
+    }
+
+    /// Adds the pairs of `pairs` (from [`Self::outside`]) that `select`s.
+    fn add(&mut self, pairs: &[(usize, f64, f64)], select: impl Fn(f64, f64) -> bool) {
+        for &(k, d, c) in pairs {
+            if select(d, c) {
+                self.bounded[k] = true;
+            }
+        }
     }
 
     /// After a solve: when a pair outside the set is not in its convex set
@@ -328,57 +368,23 @@ impl WorkingSet {
         solution: &ConvexSolution,
         tolerance: f64,
     ) -> usize {
-        let bounds = solution.bounds.as_deref();
-        let outside = self.add_where(problem, &solution.vertices, bounds, |d, c| {
-            d > c * (1.0 + tolerance)
-        });
-        if outside == 0 {
+        let outside = self.outside(problem, &solution.vertices, solution.bounds.as_deref());
+        let violated = |d: f64, c: f64| d > c * (1.0 + tolerance);
+        if !outside.iter().any(|&(_, d, c)| violated(d, c)) {
             return 0;
         }
-        let before = self.bounded.iter().filter(|&&b| b).count() - outside;
-        self.add_near(problem, &solution.vertices, bounds);
+        let before = self.bounded_count();
+        self.add(&outside, |d, c| violated(d, c) || near_bound(d, c));
         self.fill_if_most();
-        self.bounded.iter().filter(|&&b| b).count() - before
+        self.bounded_count() - before
     }
 
     /// Bounds every pair once most are bounded: a smaller set would save
     /// little per solve, and a pair it left out would cost a whole re-solve.
     fn fill_if_most(&mut self) {
-        let bounded = self.bounded.iter().filter(|&&b| b).count();
-        if bounded as f64 > 0.7 * self.bounded.len() as f64 {
+        if self.bounded_count() as f64 > 0.7 * self.bounded.len() as f64 {
             self.bounded.fill(true);
         }
-    }
-
-    /// Adds the pairs outside the set for which `select(distortion, bound)`
-    /// holds, the distortion being max(σmax, 1/λmin(sym(RᵀA))) (∞ for
-    /// λmin ≤ 0).
-    fn add_where(
-        &mut self,
-        problem: &ConvexProblem,
-        vertices: &[Vec<Vec3>],
-        bounds: Option<&[f64]>,
-        select: impl Fn(f64, f64) -> bool,
-    ) -> usize {
-        let m = self.tets;
-        let bound = |j: usize| match (&problem.bounds, bounds) {
-            (_, Some(c)) => c[j],
-            (Bounds::Fixed(c), None) => c[j],
-            (Bounds::Learned { eps, .. }, None) => 1.0 + eps,
-            (Bounds::None, None) => f64::INFINITY,
-        };
-        let mut added = 0;
-        for (i, (image, u)) in problem.images.iter().zip(vertices).enumerate() {
-            let gradients = problem.gradient.apply(u);
-            for (j, a) in gradients.iter().enumerate() {
-                let k = i * m + j;
-                if !self.bounded[k] && select(cone_distortion(a, &image.rotations[j]), bound(j)) {
-                    self.bounded[k] = true;
-                    added += 1;
-                }
-            }
-        }
-        added
     }
 }
 
