@@ -4,7 +4,7 @@
 //! between the two solvers' surfaces, bound checks and timings. With
 //! `--steps 1 --max-iter 1` the fit is a single convex solve from the rest
 //! pose (identical cameras and rotations for both): parity on the convex
-//! subproblem.
+//! subproblem, to the accuracy `--tolerance` asks for.
 
 use super::bench::sumner_cat;
 use anyhow::{bail, Result};
@@ -13,7 +13,8 @@ use fauna::annotations::{Annotations, VERSION};
 use fauna::fit::{fit, solver_for, FitJob, FitParams, FitResult, Mode};
 use fauna::mesh::SurfaceMesh;
 use fauna::prepare::{prepare, PrepareParams};
-use fauna::solve::SolverKind;
+use fauna::solve::admm::{AdmmSettings, AdmmSolver};
+use fauna::solve::{ConvexSolver, SolverKind};
 use fauna::synth::views::annotated_view;
 use fauna::synth::{generate, SynthParams};
 use rand::rngs::ChaCha8Rng;
@@ -45,6 +46,14 @@ pub struct CompareBench {
     steps: usize,
     #[arg(long, default_value_t = 10)]
     max_iter: usize,
+    /// The fits' outer tolerance; a step's last solve is asked for a tenth
+    /// of it, and ADMM's own tolerance is at most that (`--tolerance 1e-5`:
+    /// residuals of 1e-6).
+    #[arg(long, default_value_t = 1e-3)]
+    tolerance: f64,
+    /// ADMM's iteration limit per solve.
+    #[arg(long, default_value_t = AdmmSettings::default().max_iterations)]
+    admm_max_iterations: usize,
 }
 
 /// The template and annotations of `--dataset`.
@@ -109,6 +118,7 @@ pub fn run(args: &CompareBench) -> Result<()> {
     let params = FitParams {
         steps: args.steps,
         max_iter: args.max_iter,
+        tolerance: args.tolerance,
         ..FitParams::default()
     };
     let job = FitJob {
@@ -120,7 +130,17 @@ pub fn run(args: &CompareBench) -> Result<()> {
     };
     let mut results: Vec<(SolverKind, FitResult, f64)> = Vec::new();
     for kind in [SolverKind::Sdp, SolverKind::Admm] {
-        let (mut solver, _) = solver_for(args.mode, kind)?;
+        let mut solver: Box<dyn ConvexSolver + Send> = match kind {
+            SolverKind::Admm if args.mode != Mode::Unbounded => {
+                let settings = AdmmSettings::default();
+                Box::new(AdmmSolver::new(AdmmSettings {
+                    tolerance: settings.tolerance.min(0.1 * args.tolerance),
+                    max_iterations: args.admm_max_iterations,
+                    ..settings
+                }))
+            }
+            _ => solver_for(args.mode, kind)?.0,
+        };
         let start = Instant::now();
         let result = fit(&job, solver.as_mut(), &mut |_| {}, &AtomicBool::new(false))?;
         results.push((kind, result, start.elapsed().as_secs_f64()));
@@ -135,19 +155,27 @@ pub fn run(args: &CompareBench) -> Result<()> {
         args.max_iter
     );
     println!(
-        "{:<6} {:>14} {:>10} {:>10} {:>12} {:>8} {:>9}  statuses",
-        "solver", "energy", "deform", "position", "max d/bound", "solves", "seconds"
+        "{:<6} {:>14} {:>10} {:>10} {:>13} {:>8} {:>10} {:>9}  statuses",
+        "solver",
+        "energy",
+        "deform",
+        "position",
+        "max d/bound−1",
+        "solves",
+        "iterations",
+        "seconds"
     );
     for (kind, result, seconds) in &results {
         let last = result.records.last().expect("one record per step");
         println!(
-            "{:<6} {:>14.8} {:>10.6} {:>10.6} {:>12.6} {:>8} {:>9.1}  {}",
+            "{:<6} {:>14.8} {:>10.6} {:>10.6} {:>13.2e} {:>8} {:>10} {:>9.1}  {}",
             kind.name(),
             result.energy.total,
             result.energy.deform,
             result.energy.position,
-            last.max_distortion_over_bound,
+            last.max_distortion_over_bound - 1.0,
             result.solves.len(),
+            result.solves.iter().map(|s| s.iterations).sum::<usize>(),
             seconds,
             result.solver_statuses.join(",")
         );
