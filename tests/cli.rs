@@ -371,3 +371,35 @@ fn experiment_table1_on_a_small_synthetic_set_has_every_row_finite() {
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("number of parts"), "{}", stderr(&o));
 }
+
+/// `bench compare` on one convex subproblem at 1e-6 residuals: the printed
+/// gap between ADMM's and Clarabel's objectives is within 1e-4.
+#[cfg(feature = "sdp")]
+#[test]
+fn bench_compare_of_one_subproblem_prints_parity_within_1e_4() {
+    let o = fauna(&[
+        "bench",
+        "compare",
+        "--images",
+        "2",
+        "--target-tets",
+        "200",
+        "--steps",
+        "1",
+        "--max-iter",
+        "1",
+        "--tolerance",
+        "1e-5",
+        "--admm-max-iterations",
+        "20000",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let printed = String::from_utf8_lossy(&o.stdout);
+    let gap: f64 = printed
+        .split("admm − sdp energy: ")
+        .nth(1)
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|g| g.parse().ok())
+        .unwrap_or_else(|| panic!("no energy gap in {printed}"));
+    assert!(gap.abs() <= 1e-4, "admm − sdp = {gap:e}\n{printed}");
+}
