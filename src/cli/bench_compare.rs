@@ -134,7 +134,7 @@ pub fn run(args: &CompareBench) -> Result<()> {
             SolverKind::Admm if args.mode != Mode::Unbounded => {
                 let settings = AdmmSettings::default();
                 Box::new(AdmmSolver::new(AdmmSettings {
-                    tolerance: settings.tolerance.min(0.1 * args.tolerance),
+                    tolerance: settings.tolerance.min(params.final_accuracy()),
                     max_iterations: args.admm_max_iterations,
                     ..settings
                 }))

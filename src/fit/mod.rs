@@ -103,6 +103,14 @@ impl Default for FitParams {
     }
 }
 
+impl FitParams {
+    /// The accuracy of a step's last solve: a tenth of the outer tolerance
+    /// (a step starts at ten times the tolerance and tightens to this).
+    pub fn final_accuracy(&self) -> f64 {
+        0.1 * self.tolerance
+    }
+}
+
 /// Summary statistics of s (DESIGN.md §5).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StiffnessSummary {
@@ -360,10 +368,10 @@ pub fn fit(
         // Inexact solves: a step starts loose and asks each solve for a tenth
         // of the change the last outer iteration made, never looser than
         // the solve before (a tight solve after a loose one mostly undoes
-        // the loose one's error, which looks like progress), down to a
-        // tenth of the outer tolerance; it ends only after a solve at that
-        // floor (converged, or its last outer iteration).
-        let (floor, loosest) = (0.1 * params.tolerance, 10.0 * params.tolerance);
+        // the loose one's error, which looks like progress), down to
+        // `final_accuracy`; it ends only after a solve at that floor
+        // (converged, or its last outer iteration).
+        let (floor, loosest) = (params.final_accuracy(), 10.0 * params.tolerance);
         let mut accuracy = loosest;
         let outer = params.max_iter.max(1);
         for _ in 0..outer {
