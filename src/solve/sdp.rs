@@ -97,7 +97,11 @@ impl ClarabelSolver {
     /// data updates between calls); and gap and feasibility tolerances of
     /// 1e-9 instead of 1e-8, since this is the reference solver: with 1e-8
     /// the vertices are only good to ~1e-5 where f ≈ 0 (about 1e-7 with 1e-9,
-    /// for one or two more iterations).
+    /// for one or two more iterations); and iterative refinement of the KKT
+    /// solves stops at a residual of 1e-10 instead of 1e-13 (relative) and
+    /// 1e-12 (absolute): at 10 × 1,567 the defaults' extra refining solves
+    /// cost 13% of an IPM iteration (2.75 → 2.41 s) for the same iterates to
+    /// the printed digits (EXPERIMENTS.md).
     pub fn new() -> ClarabelSolver {
         let settings = DefaultSettingsBuilder::default()
             .verbose(false)
@@ -107,6 +111,8 @@ impl ClarabelSolver {
             .tol_gap_abs(1e-9)
             .tol_gap_rel(1e-9)
             .tol_feas(1e-9)
+            .iterative_refinement_reltol(1e-10)
+            .iterative_refinement_abstol(1e-10)
             .build()
             .expect("valid Clarabel settings");
         ClarabelSolver::with_settings(settings)
