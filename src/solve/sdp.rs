@@ -100,8 +100,8 @@ impl ClarabelSolver {
     /// for one or two more iterations); and iterative refinement of the KKT
     /// solves stops at a residual of 1e-10 instead of 1e-13 (relative) and
     /// 1e-12 (absolute): at 10 × 1,567 the defaults' extra refining solves
-    /// cost 13% of an IPM iteration (2.75 → 2.41 s) for the same iterates to
-    /// the printed digits (EXPERIMENTS.md).
+    /// cost about 13% of an IPM iteration for the same iterates to the
+    /// printed digits (EXPERIMENTS.md).
     pub fn new() -> ClarabelSolver {
         let settings = DefaultSettingsBuilder::default()
             .verbose(false)
