@@ -391,3 +391,43 @@ mod bounded {
         }
     }
 }
+
+/// An ADMM fit is the same to the bit on one thread and on two: no result
+/// depends on how rayon splits the work (what makes the service's and the
+/// CLI's result files byte-identical in the bounded modes).
+#[test]
+fn a_bounded_fit_does_not_depend_on_the_number_of_threads() {
+    let (data, template) = dataset();
+    let posed: Vec<SurfaceMesh> = data.poses.iter().take(2).map(|p| p.mesh.clone()).collect();
+    let annotations = annotate(&posed);
+    let params = FitParams {
+        steps: 3,
+        max_iter: 3,
+        ..FitParams::default()
+    };
+    let fitted = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut solver = fauna::solve::admm::AdmmSolver::default();
+            run(
+                template,
+                &annotations,
+                Mode::Proposed,
+                None,
+                &params,
+                &mut solver,
+            )
+            .unwrap()
+            .0
+        })
+    };
+    let (one, two) = (fitted(1), fitted(2));
+    assert_eq!(one.bounds, two.bounds);
+    for (a, b) in one.images.iter().zip(&two.images) {
+        assert_eq!(a.tet_vertices, b.tet_vertices, "{}", a.id);
+        assert_eq!(a.camera, b.camera, "{}", a.id);
+    }
+}

@@ -258,7 +258,9 @@ impl Iteration<'_, '_> {
         let gradients: Vec<Vec<Matrix3<f64>>> =
             vertices.par_iter().map(|u| gradient.apply(u)).collect();
         // 2.–3. (P, Q, s)-step and dual update, per tet, on the
-        // over-relaxed αA + (1 − α)Z (Boyd et al. 2011, §3.4.3)
+        // over-relaxed αA + (1 − α)Z (Boyd et al. 2011, §3.4.3); the
+        // residual sums are added in tet order, so that ρ, which follows
+        // them, and with it the fit do not depend on how rayon split the work
         let alpha = self.relaxation;
         let sums = state
             .par_chunks_mut(images)
@@ -323,7 +325,9 @@ impl Iteration<'_, '_> {
                 }
                 sums
             })
-            .reduce(Residuals::default, |a, b| a + b);
+            .collect::<Vec<Residuals>>()
+            .into_iter()
+            .fold(Residuals::default(), |a, b| a + b);
         Ok(Step {
             vertices,
             gradients,
