@@ -431,3 +431,90 @@ fn a_bounded_fit_does_not_depend_on_the_number_of_threads() {
         assert_eq!(a.camera, b.camera, "{}", a.id);
     }
 }
+
+/// The files of fixed fits, one per mode (two articulated views, 291 tets,
+/// 3 steps × 3 iterations), hash as they did when this test was written:
+/// the fits' results do not change under refactoring or new options that
+/// are off. The hashes are FNV-1a of each file's bytes; progress.jsonl and
+/// report.json carry timings and are left out.
+#[test]
+fn fixed_fits_write_the_files_they_always_wrote() {
+    let (data, template) = dataset();
+    let posed: Vec<SurfaceMesh> = data.poses.iter().take(2).map(|p| p.mesh.clone()).collect();
+    let annotations = annotate(&posed);
+    let params = FitParams {
+        steps: 3,
+        max_iter: 3,
+        ..FitParams::default()
+    };
+    let prior = vec![1.2; template.tets.tets.len()];
+    let fnv = |bytes: &[u8]| {
+        bytes.iter().fold(0xcbf29ce484222325u64, |h, &b| {
+            (h ^ b as u64).wrapping_mul(0x100000001b3)
+        })
+    };
+    let mut seen = Vec::new();
+    for mode in Mode::ALL {
+        let (mut solver, name) = fauna::fit::solver_for(mode, Default::default()).unwrap();
+        let prior = (mode == Mode::Prior).then_some(&prior[..]);
+        let (result, _) = run(
+            template,
+            &annotations,
+            mode,
+            prior,
+            &params,
+            solver.as_mut(),
+        )
+        .unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let mut files = fauna::fit::output::write_fit(dir.path(), template, &result, name).unwrap();
+        files.sort();
+        for path in files {
+            let file = path.file_name().unwrap().to_string_lossy().into_owned();
+            if file == "progress.jsonl" || file == "report.json" {
+                continue;
+            }
+            let hash = fnv(&std::fs::read(&path).unwrap());
+            seen.push(format!("{mode}/{file} {hash:016x}"));
+        }
+    }
+    let expected: &[&str] = &[
+        "unbounded/cameras.json 0165c9fb50fda002",
+        "unbounded/stiffness.glb cd4c17b5cf3dedec",
+        "unbounded/stiffness.json 03db311a4d94381e",
+        "unbounded/view-0.glb abc03a8f1a417aec",
+        "unbounded/view-0.obj e539afd2723d6cb0",
+        "unbounded/view-0.tets.json 54df02627098deb0",
+        "unbounded/view-1.glb 06df27c8f96ed52b",
+        "unbounded/view-1.obj ddfeb082321ba2d5",
+        "unbounded/view-1.tets.json 28ac439c2897812c",
+        "uniform/cameras.json 119fb480c06c6dc7",
+        "uniform/stiffness.glb cd4c17b5cf3dedec",
+        "uniform/stiffness.json 8d1097783c0a196a",
+        "uniform/view-0.glb 1c01fc4045b26b54",
+        "uniform/view-0.obj c01e82ea06133498",
+        "uniform/view-0.tets.json 76238c9cf73a28f9",
+        "uniform/view-1.glb 4afea8e9ee8640e0",
+        "uniform/view-1.obj c83f576c291dd19b",
+        "uniform/view-1.tets.json 0475db5e64f3eca6",
+        "proposed/cameras.json da4f4c94a3898ec9",
+        "proposed/stiffness.glb 4233ce874405349c",
+        "proposed/stiffness.json 53a1adff1e73b1a8",
+        "proposed/view-0.glb 71d94ea9bbff199e",
+        "proposed/view-0.obj 2ee91d7700d792e9",
+        "proposed/view-0.tets.json 2145c9e27e65b4ac",
+        "proposed/view-1.glb 6e305a841c0a524f",
+        "proposed/view-1.obj a503ccb508fdaad3",
+        "proposed/view-1.tets.json 2c44e4d7f451d07b",
+        "prior/cameras.json 7aeef639c4ec5f68",
+        "prior/stiffness.glb 8e25f7271a01b6c4",
+        "prior/stiffness.json e67b2ab594e512da",
+        "prior/view-0.glb bc9dda6c1c4f21ad",
+        "prior/view-0.obj 17f5b7b1c6ef316e",
+        "prior/view-0.tets.json 08519013f7fb652c",
+        "prior/view-1.glb bd58d3455d019e05",
+        "prior/view-1.obj 3c0e157d6f2a2694",
+        "prior/view-1.tets.json c8846934cc3a0b71",
+    ];
+    assert_eq!(seen, expected, "the files of the fixed fits changed");
+}
