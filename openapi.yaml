@@ -467,7 +467,8 @@ paths:
         required: true
         description: |
           `<image_id>.glb`, `<image_id>.obj`, `<image_id>.tets.json`,
-          `stiffness.json`, `stiffness.glb`, `cameras.json`, `progress.jsonl`
+          `stiffness.json`, `stiffness.glb`, `cameras.json`, `clicks.json`
+          (schema `Clicks`: the fit's verdict on every click), `progress.jsonl`
           or `report.json` — the bytes `fauna fit` writes for the same input.
         schema: { type: string }
     get:
@@ -754,6 +755,12 @@ components:
         tolerance: { type: number, minimum: 0, default: 0.001 }
         uniform_max: { type: number, exclusiveMinimum: 1.01, default: 2 }
         square_pixels: { type: boolean, default: false }
+        robust:
+          type: boolean
+          default: true
+          description: >-
+            Robust cameras and clicks: wrong clicks are found, left out of the
+            fit and flagged as suspect in clicks.json; false trusts every click.
     Params:
       type: object
       required: [eps, lambda, eta_max, eta_min, steps, max_iter, tolerance, uniform_max, square_pixels]
@@ -767,6 +774,7 @@ components:
         tolerance: { type: number }
         uniform_max: { type: number }
         square_pixels: { type: boolean }
+        robust: { type: boolean, description: Absent in jobs stored before the option existed. }
     JobCreate:
       type: object
       additionalProperties: false
@@ -807,6 +815,7 @@ components:
         max_distortion: { type: number }
         max_distortion_over_bound: { type: number }
         flipped_tets: { type: integer }
+        suspect_clicks: { type: integer, minimum: 0, description: Suspect clicks after this step, over all images (see Clicks). }
         stiffness:
           type: object
           required: [min, mean, max, nonzero]
@@ -882,6 +891,35 @@ components:
               bytes: { type: integer }
               sha256: { type: string, pattern: "^[0-9a-f]{64}$" }
               url: { type: string }
+    Clicks:
+      type: object
+      description: clicks.json, the fit's verdict on every click of every image.
+      additionalProperties: false
+      required: [images]
+      properties:
+        images:
+          type: array
+          items:
+            type: object
+            additionalProperties: false
+            required: [id, clicks]
+            properties:
+              id: { type: string }
+              clicks:
+                type: array
+                items:
+                  type: object
+                  additionalProperties: false
+                  required: [index, x, y, fitted_x, fitted_y, residual_px, weight, suspect]
+                  properties:
+                    index: { type: integer, minimum: 0, description: "The click's index among its image's clicks, as submitted." }
+                    x: { type: number }
+                    y: { type: number }
+                    fitted_x: { type: number, description: The pixel of the clicked surface point under the final camera and deformation. }
+                    fitted_y: { type: number }
+                    residual_px: { type: number, minimum: 0 }
+                    weight: { type: number, minimum: 0, maximum: 1, description: "The click's share of λ in the fit (0: left out as wrong; 1 without robust)." }
+                    suspect: { type: boolean, description: The fit could not reconcile this click with the others; check it. }
     Stiffness:
       type: object
       description: stiffness.json (DESIGN.md §2).

@@ -3,8 +3,17 @@
 //! spread over a k-means split of the template into parts, and the
 //! `unbounded`, `uniform` and `proposed` fits of the same images scored by
 //! [`crate::eval`] against the poses they show.
+//!
+//! The clicks may carry the errors of real annotation (issue 17): Gaussian
+//! pixel noise, mis-clicks (a click's pixel moved to the projection of
+//! another surface point at least [`MISCLICK_DISTANCE`] of the pose's
+//! bounding-box diagonal away, both in 3D and in the image) and swaps (two
+//! clicks at least that far apart in the image exchanging their pixels).
+//! Every table row then counts how many of these planted clicks the fit
+//! flagged as suspect, and how many good ones it flagged falsely.
 
-use crate::annotations::{self, Annotations};
+use crate::annotations::{self, AnnotatedImage, Annotations};
+use crate::camera::WeakPerspective;
 use crate::eval::{evaluate, EvalError, Metrics};
 use crate::fit::{fit, solver_for, FitError, FitJob, FitParams, FitResult, Mode};
 use crate::mesh::{SurfaceMesh, Vec3};
@@ -13,8 +22,9 @@ use crate::solve::{SolveError, SolverKind};
 use crate::spatial::kmeans;
 use crate::synth::{generate, views, SynthError, SynthParams};
 use rand::rngs::ChaCha8Rng;
-use rand::seq::index;
+use rand::seq::{index, SliceRandom};
 use rand::{Rng, RngExt, SeedableRng};
+use rand_distr::Distribution;
 use serde::Serialize;
 use std::sync::atomic::AtomicBool;
 use thiserror::Error;
@@ -61,13 +71,20 @@ impl PoseSet {
     }
 }
 
-/// How the synthetic views are made (§6: 2 views per pose, 35 clicks, 15 parts).
+/// How the synthetic views are made (§6: 2 views per pose, 35 clicks, 15
+/// parts, exact clicks).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Protocol {
     pub views: usize,
     pub clicks: usize,
     pub parts: usize,
     pub seed: u64,
+    /// σ of the Gaussian noise on each pixel coordinate.
+    pub noise_px: f64,
+    /// Mis-clicks per image (module docs).
+    pub outliers: usize,
+    /// Pairs of clicks per image whose pixels are exchanged.
+    pub swaps: usize,
 }
 
 impl Default for Protocol {
@@ -77,9 +94,17 @@ impl Default for Protocol {
             clicks: 35,
             parts: 15,
             seed: 1,
+            noise_px: 0.0,
+            outliers: 0,
+            swaps: 0,
         }
     }
 }
+
+/// How far a mis-click's point and a swapped pair lie apart, as a fraction
+/// of the posed mesh's bounding-box diagonal (in pixels: times the camera's
+/// scale).
+pub const MISCLICK_DISTANCE: f64 = 0.15;
 
 /// The annotated views of a [`PoseSet`].
 #[derive(Debug, Clone, PartialEq)]
@@ -89,6 +114,9 @@ pub struct Views {
     pub image_poses: Vec<usize>,
     /// The part of every template vertex.
     pub parts: Vec<usize>,
+    /// Per image, the indices of its planted wrong clicks (mis-clicks and
+    /// both clicks of every swap), ascending.
+    pub planted: Vec<Vec<usize>>,
 }
 
 #[derive(Debug, Error)]
@@ -107,6 +135,7 @@ pub enum ExperimentError {
 
 const PART_STREAM: u64 = 1;
 const VIEW_STREAM: u64 = 2;
+const ERROR_STREAM: u64 = 3;
 
 fn stream(seed: u64, purpose: u64, index: usize) -> ChaCha8Rng {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -137,21 +166,43 @@ pub fn make_views(set: &PoseSet, protocol: &Protocol) -> Result<Views, Experimen
             protocol.clicks
         ));
     }
+    if !(protocol.noise_px.is_finite() && protocol.noise_px >= 0.0) {
+        return fail(format!(
+            "the pixel noise must be a number ≥ 0, not {}",
+            protocol.noise_px
+        ));
+    }
+    if protocol.outliers + 2 * protocol.swaps > protocol.clicks / 2 {
+        return fail(format!(
+            "{} mis-clicks and {} swaps make {} of the {} clicks wrong: at most half may be",
+            protocol.outliers,
+            protocol.swaps,
+            protocol.outliers + 2 * protocol.swaps,
+            protocol.clicks
+        ));
+    }
     let parts = kmeans(
         &set.template.positions,
         protocol.parts,
         &mut stream(protocol.seed, PART_STREAM, 0),
     )
     .labels;
-    let noise = rand_distr::Normal::new(0.0, 0.0).expect("zero noise");
-    let (mut images, mut image_poses) = (Vec::new(), Vec::new());
+    let noise = rand_distr::Normal::new(0.0, protocol.noise_px)
+        .map_err(|e| ExperimentError::Protocol(format!("pixel noise: {e}")))?;
+    let (mut images, mut image_poses, mut planted) = (Vec::new(), Vec::new(), Vec::new());
     for (p, (_, posed)) in set.poses.iter().enumerate() {
         for v in 0..protocol.views {
-            let rng = &mut stream(protocol.seed, VIEW_STREAM, p * protocol.views + v);
+            let index = p * protocol.views + v;
+            let rng = &mut stream(protocol.seed, VIEW_STREAM, index);
             let camera = views::random_view(posed, rng);
             let clicked = part_clicks(&parts, protocol.parts, protocol.clicks, rng);
             let id = format!("img-{p:02}-{v}");
-            images.push(views::annotated_view(id, posed, camera, &clicked, &noise, rng).0);
+            let mut image = views::annotated_view(id, posed, camera, &clicked, &noise, rng).0;
+            let errors = &mut stream(protocol.seed, ERROR_STREAM, index);
+            planted.push(plant_errors(
+                &mut image, posed, &camera, &clicked, protocol, &noise, errors,
+            )?);
+            images.push(image);
             image_poses.push(p);
         }
     }
@@ -162,7 +213,79 @@ pub fn make_views(set: &PoseSet, protocol: &Protocol) -> Result<Views, Experimen
         },
         image_poses,
         parts,
+        planted,
     })
+}
+
+/// Plants `protocol.outliers` mis-clicks and `protocol.swaps` swaps (module
+/// docs) in `image`, whose clicks are on `clicked` of `posed` seen by
+/// `camera`; returns their indices, ascending.
+fn plant_errors(
+    image: &mut AnnotatedImage,
+    posed: &SurfaceMesh,
+    camera: &WeakPerspective,
+    clicked: &[u32],
+    protocol: &Protocol,
+    noise: &impl Distribution<f64>,
+    rng: &mut impl Rng,
+) -> Result<Vec<usize>, ExperimentError> {
+    let diagonal = posed.bounding_box().map_or(0.0, |b| b.diagonal());
+    let far = MISCLICK_DISTANCE * diagonal;
+    let far_px = far * 0.5 * (camera.scale[0] + camera.scale[1]);
+    let pixel_distance = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+    let true_pixel = |k: usize| camera.project(&posed.positions[clicked[k] as usize]);
+    let mut order: Vec<usize> = (0..clicked.len()).collect();
+    order.shuffle(rng);
+    let mut wrong: Vec<usize> = Vec::new();
+    for &k in order.iter().take(protocol.outliers) {
+        let here = posed.positions[clicked[k] as usize];
+        let candidates: Vec<usize> = (0..posed.positions.len())
+            .filter(|&v| {
+                let there = posed.positions[v];
+                (there - here).norm() >= far
+                    && pixel_distance(camera.project(&there), true_pixel(k)) >= far_px
+            })
+            .collect();
+        if candidates.is_empty() {
+            return Err(ExperimentError::Protocol(format!(
+                "image {}: no surface point is far enough from click {k} for a mis-click",
+                image.id
+            )));
+        }
+        let [x, y] =
+            camera.project(&posed.positions[candidates[rng.random_range(0..candidates.len())]]);
+        image.clicks[k].x = x + noise.sample(rng);
+        image.clicks[k].y = y + noise.sample(rng);
+        wrong.push(k);
+    }
+    for _ in 0..protocol.swaps {
+        let free: Vec<usize> = order
+            .iter()
+            .copied()
+            .filter(|k| !wrong.contains(k))
+            .collect();
+        let pair = free.iter().enumerate().find_map(|(i, &a)| {
+            free[i + 1..]
+                .iter()
+                .find(|&&b| pixel_distance(true_pixel(a), true_pixel(b)) >= far_px)
+                .map(|&b| (a, b))
+        });
+        let Some((a, b)) = pair else {
+            return Err(ExperimentError::Protocol(format!(
+                "image {}: no two free clicks are far enough apart for a swap",
+                image.id
+            )));
+        };
+        let (pa, pb) = (
+            (image.clicks[a].x, image.clicks[a].y),
+            (image.clicks[b].x, image.clicks[b].y),
+        );
+        (image.clicks[a].x, image.clicks[a].y) = pb;
+        (image.clicks[b].x, image.clicks[b].y) = pa;
+        wrong.extend([a, b]);
+    }
+    wrong.sort_unstable();
+    Ok(wrong)
 }
 
 /// `count` distinct vertices: one uniformly in each of the `k` parts, the
@@ -199,6 +322,39 @@ pub struct Row {
     pub images: Vec<Metrics>,
     /// The fit's wall time (0 for the template).
     pub seconds: f64,
+    /// The fit's suspect clicks against the planted ones (`None` for the
+    /// template).
+    pub flags: Option<Flags>,
+}
+
+/// How the suspect clicks of a fit match the planted wrong ones.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct Flags {
+    /// Planted wrong clicks, and how many of them are suspect.
+    pub planted: usize,
+    pub planted_flagged: usize,
+    /// Good clicks, and how many of them are suspect.
+    pub good: usize,
+    pub good_flagged: usize,
+}
+
+impl Flags {
+    /// The suspects of `result` against `planted` (per image, by index).
+    pub fn of(result: &FitResult, planted: &[Vec<usize>]) -> Flags {
+        let mut flags = Flags::default();
+        for (image, wrong) in result.images.iter().zip(planted) {
+            for click in &image.clicks {
+                if wrong.contains(&click.index) {
+                    flags.planted += 1;
+                    flags.planted_flagged += click.suspect as usize;
+                } else {
+                    flags.good += 1;
+                    flags.good_flagged += click.suspect as usize;
+                }
+            }
+        }
+        flags
+    }
 }
 
 /// Table 1: the undeformed template and every method of [`METHODS`].
@@ -246,14 +402,15 @@ pub fn table1(
             })
             .collect()
     };
-    let row = |method: &str, images: Vec<Metrics>, seconds: f64| Row {
+    let row = |method: &str, images: Vec<Metrics>, seconds: f64, flags| Row {
         method: method.into(),
         mean: Metrics::mean(&images).expect("checked: at least one image"),
         images,
         seconds,
+        flags,
     };
     let undeformed = score(vec![&template.surface.positions[..]; ids.len()])?;
-    let mut rows = vec![row("template", undeformed, 0.0)];
+    let mut rows = vec![row("template", undeformed, 0.0, None)];
     for mode in METHODS {
         let (mut fitter, name) = solver_for(mode, solver)?;
         let job = FitJob {
@@ -267,7 +424,8 @@ pub fn table1(
             .map_err(|source| ExperimentError::Fit { mode, source })?;
         on_fit(&result, name);
         let images = score(result.images.iter().map(|i| &i.surface[..]).collect())?;
-        rows.push(row(mode.name(), images, result.seconds));
+        let flags = Flags::of(&result, &views.planted);
+        rows.push(row(mode.name(), images, result.seconds, Some(flags)));
     }
     Ok(Table1 {
         protocol: *protocol,

@@ -12,7 +12,8 @@
 //! - [`synth`]: a procedural quadruped with a hidden skeleton, posed ground
 //!   truth and synthetic annotated views, for tests and the demo;
 //! - [`annotations`]: the `annotations.json` click format;
-//! - [`camera`]: the weak-perspective camera (eqn:camera);
+//! - [`robust`]: M-estimation of residuals with outliers (scale, Tukey weights);
+//! - [`camera`]: the weak-perspective camera (eqn:camera), robust to wrong clicks;
 //! - [`prepare`]: template → normalised surface, tet mesh, embedding, report;
 //! - [`solve`]: the convex problem for fixed cameras and rotations
 //!   (eqn:opt_convex) and its solvers: sparse least squares (`unbounded`),
@@ -38,6 +39,7 @@ pub mod mat3;
 pub mod mesh;
 pub mod prepare;
 pub mod render;
+pub mod robust;
 pub mod segment;
 #[cfg(feature = "service")]
 pub mod service;

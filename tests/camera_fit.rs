@@ -373,3 +373,116 @@ fn non_finite_coordinates_are_errors() {
         assert_eq!(err.to_string(), "click 5 has a non-finite 3D point");
     }
 }
+
+/// `count` of the clicks (chosen at random) moved to where another point of
+/// the box projects, at least 15% of the box's projected extent away: a
+/// point clicked for another. Returns the moved clicks' indices.
+fn misclick(
+    rng: &mut ChaCha8Rng,
+    camera: &WeakPerspective,
+    pixels: &mut [[f64; 2]],
+    count: usize,
+) -> Vec<usize> {
+    let corners: Vec<[f64; 2]> = [-1.0, 1.0]
+        .iter()
+        .flat_map(|&x| [-0.5, 0.5].map(move |y| (x, y)))
+        .flat_map(|(x, y)| [-0.3, 0.3].map(move |z| camera.project(&Vec3::new(x, y, z))))
+        .collect();
+    let extent = (0..2)
+        .map(|k| {
+            let (lo, hi) = corners.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
+                (lo.min(p[k]), hi.max(p[k]))
+            });
+            hi - lo
+        })
+        .fold(0.0, f64::max);
+    let mut moved = rand::seq::index::sample(rng, pixels.len(), count).into_vec();
+    moved.sort_unstable();
+    for &k in &moved {
+        loop {
+            let other = camera.project(&box_points(rng, 1)[0]);
+            if (other[0] - pixels[k][0]).hypot(other[1] - pixels[k][1]) >= 0.15 * extent {
+                pixels[k] = other;
+                break;
+            }
+        }
+    }
+    moved
+}
+
+/// With 10 of 35 clicks (29%) clicked for other points, the robust camera
+/// is the true one (exact good clicks), or the least-squares camera of the
+/// good clicks alone (noisy ones: the best any fit can do), and weighs out
+/// exactly the wrong clicks.
+#[test]
+fn the_robust_camera_ignores_thirty_percent_of_wrong_clicks() {
+    let mut rng = ChaCha8Rng::seed_from_u64(17);
+    let mut least_squares_worst: f64 = 0.0;
+    for trial in 0..40 {
+        let square = trial % 2 == 1;
+        let options = if square { SQUARE } else { FREE };
+        let truth = random_camera(&mut rng, square);
+        let points = box_points(&mut rng, 35);
+        let sigma = if trial % 4 < 2 { 0.0 } else { 1.0 };
+        let mut pixels = noisy(&clicks(&truth, &points), sigma, &mut rng);
+        let wrong = misclick(&mut rng, &truth, &mut pixels, 10);
+        let fit = fauna::camera::fit_robust(&points, &pixels, &options, 1.0).unwrap();
+        let (good_points, good_pixels): (Vec<Vec3>, Vec<[f64; 2]>) = (0..35)
+            .filter(|k| !wrong.contains(k))
+            .map(|k| (points[k], pixels[k]))
+            .unzip();
+        let oracle = fit_weak_perspective(&good_points, &good_pixels, &options).unwrap();
+        let (angle, scale, _) = errors(&fit.camera, &truth);
+        let (oracle_angle, oracle_scale, _) = errors(&fit.camera, &oracle.camera);
+        let context = format!("trial {trial} (σ {sigma} px)");
+        if sigma == 0.0 {
+            assert!(
+                angle.to_degrees() < 1.0,
+                "{context}: rotation off by {:.3}°",
+                angle.to_degrees()
+            );
+            assert!(
+                scale < 0.01,
+                "{context}: scale off by {:.2}%",
+                100.0 * scale
+            );
+        }
+        assert!(
+            oracle_angle.to_degrees() < 1.0 && oracle_scale < 0.01,
+            "{context}: {:.3}° and {:.3}% from the good clicks' camera",
+            oracle_angle.to_degrees(),
+            100.0 * oracle_scale
+        );
+        // every wrong click is weighed out, every good one kept
+        for (k, w) in fit.weights.iter().enumerate() {
+            if wrong.contains(&k) {
+                assert_eq!(*w, 0.0, "{context}: wrong click {k} has weight {w}");
+            } else {
+                assert!(*w > 0.0, "{context}: good click {k} is weighed out");
+            }
+        }
+        let plain = fit_weak_perspective(&points, &pixels, &options).unwrap();
+        least_squares_worst = least_squares_worst.max(errors(&plain.camera, &truth).0);
+    }
+    // the test is not vacuous: least squares does not survive these clicks
+    assert!(
+        least_squares_worst.to_degrees() > 5.0,
+        "{}",
+        least_squares_worst.to_degrees()
+    );
+}
+
+#[test]
+fn the_consensus_of_good_clicks_is_all_of_them() {
+    let mut rng = ChaCha8Rng::seed_from_u64(23);
+    for _ in 0..10 {
+        let truth = random_camera(&mut rng, false);
+        let points = box_points(&mut rng, 20);
+        let pixels = noisy(&clicks(&truth, &points), 0.5, &mut rng);
+        let consensus = fauna::camera::consensus_camera(&points, &pixels, 0.1, &FREE).unwrap();
+        assert_eq!(consensus.agreeing(), 20);
+        let exact = fit_weak_perspective(&points, &pixels, &FREE).unwrap();
+        let (angle, scale, _) = errors(&consensus.camera, &exact.camera);
+        assert!(angle < 1e-3 && scale < 1e-3, "{angle} {scale}");
+    }
+}

@@ -333,6 +333,12 @@ fn experiment_table1_on_a_small_synthetic_set_has_every_row_finite() {
         "2",
         "--max-iter",
         "3",
+        "--noise-px",
+        "1",
+        "--outliers",
+        "1",
+        "--swaps",
+        "1",
         "--out",
         out.to_str().unwrap(),
     ]);
@@ -341,8 +347,18 @@ fn experiment_table1_on_a_small_synthetic_set_has_every_row_finite() {
     let rows = table["rows"].as_array().unwrap();
     let methods: Vec<&str> = rows.iter().map(|r| r["method"].as_str().unwrap()).collect();
     assert_eq!(methods, ["template", "unbounded", "uniform", "proposed"]);
+    assert_eq!(table["protocol"]["outliers"], 1);
     for row in rows {
         assert_eq!(row["images"].as_array().unwrap().len(), 2, "{row}");
+        // 2 images, each with 1 mis-click and a swapped pair planted
+        if row["method"] == "template" {
+            assert!(row["flags"].is_null(), "{row}");
+        } else {
+            let flags = &row["flags"];
+            assert_eq!(flags["planted"], 6, "{row}");
+            assert_eq!(flags["good"], 34, "{row}");
+            assert!(flags["planted_flagged"].as_u64().unwrap() <= 6);
+        }
         for metric in ["mean_distance", "stretch", "edge", "area", "angle"] {
             let value = row["mean"][metric].as_f64().unwrap();
             assert!(
@@ -370,6 +386,31 @@ fn experiment_table1_on_a_small_synthetic_set_has_every_row_finite() {
     let o = fauna(&["experiment", "table1", "--set", "synth", "--clicks", "10"]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("number of parts"), "{}", stderr(&o));
+    let o = fauna(&["experiment", "table1", "--set", "synth", "--noise-px=-1"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("pixel noise"), "{}", stderr(&o));
+    let o = fauna(&[
+        "experiment",
+        "table1",
+        "--set",
+        "synth",
+        "--clicks",
+        "20",
+        "--swaps",
+        "6",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("at most half"), "{}", stderr(&o));
+    let o = fauna(&[
+        "experiment",
+        "table1",
+        "--set",
+        "synth",
+        "--robust",
+        "maybe",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("`on` or `off`"), "{}", stderr(&o));
 }
 
 /// `bench compare` on one convex subproblem at 1e-6 residuals: the printed

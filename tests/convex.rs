@@ -6,7 +6,8 @@
 use fauna::mesh::Vec3;
 use fauna::solve::admm::{AdmmSettings, AdmmSolver};
 use fauna::solve::{
-    Bounds, ConvexProblem, ConvexSolution, ConvexSolver, ImageTerm, SolveError, SolverKind,
+    Bounds, ClickTerm, ConvexProblem, ConvexSolution, ConvexSolver, ImageTerm, SolveError,
+    SolverKind,
 };
 use fauna::tet::deform::DeformationGradient;
 use fauna::tet::TetMesh;
@@ -38,7 +39,7 @@ fn image(
             .iter()
             .map(|&k| {
                 let v = &mesh.vertices[k];
-                (
+                ClickTerm::new(
                     vec![(k as u32, 1.0)],
                     projection * v + translation + shift(v),
                 )
@@ -198,9 +199,10 @@ fn least_squares(problem: &ConvexProblem) -> Vec<Vec<Vec3>> {
                     rows.push((weight, terms, image.rotations[j][(r, c)]));
                 }
             }
-            for (mls, target) in &image.clicks {
+            for click in &image.clicks {
                 for axis in 0..2 {
-                    let terms = mls
+                    let terms = click
+                        .row
                         .iter()
                         .flat_map(|&(k, a)| {
                             (0..3)
@@ -208,9 +210,9 @@ fn least_squares(problem: &ConvexProblem) -> Vec<Vec<Vec3>> {
                         })
                         .collect();
                     rows.push((
-                        share * problem.lambda,
+                        share * problem.lambda * click.weight,
                         terms,
-                        target[axis] - image.translation[axis],
+                        click.target[axis] - image.translation[axis],
                     ));
                 }
             }
@@ -259,7 +261,11 @@ fn huge_fixed_bounds_give_the_least_squares_minimiser() {
             .map(|&(k, a)| mesh.vertices[k as usize] * a)
             .sum();
         let target = seen.projection * point + seen.translation + nudge;
-        seen.clicks.push((row, target));
+        seen.clicks.push(ClickTerm::new(row, target));
+    }
+    // per-click λ: one click left out, the others weighted unevenly
+    for (k, click) in seen.clicks.iter_mut().enumerate() {
+        click.weight = [0.0, 0.3, 1.0, 2.5][k % 4];
     }
     let problem = ConvexProblem {
         gradient: &gradient,
@@ -447,11 +453,16 @@ fn kept_solver_matches_a_fresh_one_when_the_data_change() {
     let turn = *Rotation3::from_euler_angles(0.2, -0.1, 0.3).matrix();
     let second = problem(turn, turn, 0.01, &all(&mesh));
     let third = problem(turn, turn, 0.01, &all(&mesh)[..40]);
+    // the same clicks with new weights (a robust fit's next iteration)
+    let mut fourth = third.clone();
+    for (k, click) in fourth.images[0].clicks.iter_mut().enumerate() {
+        click.weight = if k % 5 == 0 { 0.0 } else { 0.6 };
+    }
     let start = vec![mesh.vertices.clone()];
     for kind in kinds() {
         // the kept solver reuses its structure (sdp) or warm-starts (admm)
         let mut kept = solver(kind);
-        for next in [&first, &second, &third] {
+        for next in [&first, &second, &third, &fourth] {
             let again = kept.solve(next, &start).unwrap();
             let fresh = solve(kind, next, &mesh);
             assert!(again.solved, "{kind}: {}", again.status);
@@ -492,6 +503,35 @@ fn unbounded_problems_are_not_for_this_solver() {
     }
 }
 
+#[test]
+fn click_weights_must_be_finite_and_not_negative() {
+    let mesh = small_mesh();
+    let gradient = DeformationGradient::new(&mesh).unwrap();
+    for bad in [-0.5, f64::NAN, f64::INFINITY] {
+        let mut seen = image(
+            &mesh,
+            Matrix3::identity(),
+            &all(&mesh),
+            |_| Vector2::zeros(),
+            Matrix3::identity(),
+        );
+        seen.clicks[3].weight = bad;
+        let problem = ConvexProblem {
+            gradient: &gradient,
+            images: vec![seen],
+            lambda: 10.0,
+            bounds: Bounds::Fixed(vec![1.1; mesh.tets.len()]),
+        };
+        for kind in kinds() {
+            let result = solver(kind).solve(&problem, std::slice::from_ref(&mesh.vertices));
+            assert!(
+                matches!(result, Err(SolveError::Unsupported(_))),
+                "{kind}: weight {bad}"
+            );
+        }
+    }
+}
+
 /// ADMM against Clarabel on the same problems: objective and bounds.
 #[cfg(feature = "sdp")]
 mod parity {
@@ -528,6 +568,16 @@ mod parity {
             }
         }
         worst
+    }
+
+    /// `image` with per-click weights as a robust fit gives them: some
+    /// clicks left out (0), others partly trusted.
+    fn weighted(image: &ImageTerm) -> ImageTerm {
+        let mut image = image.clone();
+        for (k, click) in image.clicks.iter_mut().enumerate() {
+            click.weight = [1.0, 0.0, 0.5, 0.9, 0.2][k % 5];
+        }
+        image
     }
 
     fn compare(name: &str, problem: &ConvexProblem, mesh: &TetMesh) {
@@ -600,6 +650,19 @@ mod parity {
                     eps: 0.01,
                     eta: 1.0,
                 },
+            ),
+            (
+                "learned η 1e-2, 2 images, weighted clicks",
+                vec![weighted(&one), weighted(&two)],
+                Bounds::Learned {
+                    eps: 0.01,
+                    eta: 1e-2,
+                },
+            ),
+            (
+                "fixed 1.05, weighted clicks",
+                vec![weighted(&two)],
+                Bounds::Fixed(vec![1.05; mesh.tets.len()]),
             ),
         ] {
             let problem = ConvexProblem {

@@ -433,10 +433,11 @@ fn a_bounded_fit_does_not_depend_on_the_number_of_threads() {
 }
 
 /// The files of fixed fits, one per mode (two articulated views, 291 tets,
-/// 3 steps × 3 iterations), hash as they did when this test was written:
-/// the fits' results do not change under refactoring or new options that
-/// are off. The hashes are FNV-1a of each file's bytes; progress.jsonl and
-/// report.json carry timings and are left out.
+/// 3 steps × 3 iterations, `robust` off), hash as they did when this test
+/// was written (before robust clicks): the fits' results do not change
+/// under refactoring or new options that are off. The hashes are FNV-1a of
+/// each file's bytes; progress.jsonl and report.json carry timings and are
+/// left out, and clicks.json is newer than the hashes.
 #[test]
 fn fixed_fits_write_the_files_they_always_wrote() {
     let (data, template) = dataset();
@@ -445,6 +446,7 @@ fn fixed_fits_write_the_files_they_always_wrote() {
     let params = FitParams {
         steps: 3,
         max_iter: 3,
+        robust: false,
         ..FitParams::default()
     };
     let prior = vec![1.2; template.tets.tets.len()];
@@ -471,7 +473,8 @@ fn fixed_fits_write_the_files_they_always_wrote() {
         files.sort();
         for path in files {
             let file = path.file_name().unwrap().to_string_lossy().into_owned();
-            if file == "progress.jsonl" || file == "report.json" {
+            // timings; and clicks.json, which these fits did not write
+            if file == "progress.jsonl" || file == "report.json" || file == "clicks.json" {
                 continue;
             }
             let hash = fnv(&std::fs::read(&path).unwrap());
@@ -517,4 +520,160 @@ fn fixed_fits_write_the_files_they_always_wrote() {
         "prior/view-1.tets.json c8846934cc3a0b71",
     ];
     assert_eq!(seen, expected, "the files of the fixed fits changed");
+}
+
+/// With `robust` on, exact clicks lose nothing: no click is left out, no
+/// click is suspect, and the fit is the one with `robust` off, to the bit.
+#[test]
+fn robust_fits_of_exact_clicks_are_the_plain_fits() {
+    let (data, template) = dataset();
+    let posed: Vec<SurfaceMesh> = data.poses.iter().take(2).map(|p| p.mesh.clone()).collect();
+    let annotations = annotate(&posed);
+    let fit = |mode, robust| {
+        let params = FitParams {
+            steps: 3,
+            max_iter: 3,
+            robust,
+            ..FitParams::default()
+        };
+        let (mut solver, _) = fauna::fit::solver_for(mode, Default::default()).unwrap();
+        run(template, &annotations, mode, None, &params, solver.as_mut())
+            .unwrap()
+            .0
+    };
+    for mode in [Mode::Unbounded, Mode::Proposed] {
+        let (robust, plain) = (fit(mode, true), fit(mode, false));
+        for (a, b) in robust.images.iter().zip(&plain.images) {
+            assert!(
+                a.clicks.iter().all(|c| c.weight == 1.0 && !c.suspect),
+                "{mode} {}",
+                a.id
+            );
+            assert_eq!(a.tet_vertices, b.tet_vertices, "{mode} {}", a.id);
+            assert_eq!(a.camera, b.camera, "{mode} {}", a.id);
+        }
+        assert_eq!(robust.bounds, plain.bounds);
+    }
+}
+
+/// A click on the far side of the animal is left out and flagged; the fit
+/// is then close to the fit without that click, while with `robust` off it
+/// is pulled away.
+#[test]
+fn a_wrong_click_is_left_out_and_flagged() {
+    let (data, template) = dataset();
+    let posed: Vec<SurfaceMesh> = data.poses.iter().take(2).map(|p| p.mesh.clone()).collect();
+    let clean = annotate(&posed);
+    let mut wrong = clean.clone();
+    let clicks = &mut wrong.images[0].clicks;
+    let n = clicks.len() as f64;
+    let (cx, cy) = (
+        clicks.iter().map(|c| c.x).sum::<f64>() / n,
+        clicks.iter().map(|c| c.y).sum::<f64>() / n,
+    );
+    // the click farthest from the centroid, mirrored through it
+    let k = (0..clicks.len())
+        .max_by(|&a, &b| {
+            let d = |c: &fauna::annotations::Click| (c.x - cx).hypot(c.y - cy);
+            d(&clicks[a]).total_cmp(&d(&clicks[b]))
+        })
+        .unwrap();
+    clicks[k].x = 2.0 * cx - clicks[k].x;
+    clicks[k].y = 2.0 * cy - clicks[k].y;
+    let mut without = clean.clone();
+    without.images[0].clicks.remove(k);
+    let params = |robust| FitParams {
+        steps: 3,
+        max_iter: 3,
+        robust,
+        ..FitParams::default()
+    };
+    let fitted = |annotations: &Annotations, robust| {
+        let mut solver = fauna::solve::admm::AdmmSolver::default();
+        run(
+            template,
+            annotations,
+            Mode::Proposed,
+            None,
+            &params(robust),
+            &mut solver,
+        )
+        .unwrap()
+        .0
+    };
+    let (robust, plain, reference) = (
+        fitted(&wrong, true),
+        fitted(&wrong, false),
+        fitted(&without, false),
+    );
+    let verdict = &robust.images[0].clicks;
+    let flagged: Vec<usize> = verdict
+        .iter()
+        .filter(|c| c.suspect)
+        .map(|c| c.index)
+        .collect();
+    assert_eq!(flagged, [k], "{verdict:?}");
+    assert_eq!(verdict[k].weight, 0.0);
+    assert!(robust.images[1]
+        .clicks
+        .iter()
+        .all(|c| !c.suspect && c.weight == 1.0));
+    // the verdict's fitted pixel is the camera's projection of the fitted surface
+    let ClickTarget::Vertex(v) = wrong.images[0].clicks[k].target else {
+        unreachable!()
+    };
+    let [x, y] = robust.images[0]
+        .camera
+        .project(&robust.images[0].surface[v as usize]);
+    assert!((x - verdict[k].fitted_x).abs() < 1e-9 && (y - verdict[k].fitted_y).abs() < 1e-9);
+    let diagonal = data.template.mesh.bounding_box().unwrap().diagonal();
+    let gap = |a: &FitResult, b: &FitResult| {
+        let (s, t) = (&a.images[0].surface, &b.images[0].surface);
+        s.iter().zip(t).map(|(p, q)| (p - q).norm()).sum::<f64>() / s.len() as f64 / diagonal
+    };
+    // the robust fit is the fit without the wrong click; the plain one is not
+    assert!(
+        gap(&robust, &reference) < 1e-4,
+        "{}",
+        gap(&robust, &reference)
+    );
+    assert!(
+        gap(&plain, &reference) > 1e-3,
+        "{}",
+        gap(&plain, &reference)
+    );
+}
+
+/// An image whose pixels belong to other clicks (shuffled) is an error
+/// naming it, not a fit.
+#[test]
+fn an_image_whose_clicks_disagree_is_an_error_naming_it() {
+    let (data, template) = dataset();
+    let posed: Vec<SurfaceMesh> = data.poses.iter().take(2).map(|p| p.mesh.clone()).collect();
+    let mut annotations = annotate(&posed);
+    let clicks = &mut annotations.images[1].clicks;
+    let pixels: Vec<(f64, f64)> = clicks.iter().map(|c| (c.x, c.y)).collect();
+    for (k, click) in clicks.iter_mut().enumerate() {
+        (click.x, click.y) = pixels[(7 * k + 3) % pixels.len()];
+    }
+    let params = FitParams {
+        steps: 2,
+        max_iter: 2,
+        ..FitParams::default()
+    };
+    let mut solver = fauna::solve::admm::AdmmSolver::default();
+    let err = run(
+        template,
+        &annotations,
+        Mode::Proposed,
+        None,
+        &params,
+        &mut solver,
+    )
+    .unwrap_err();
+    assert!(
+        matches!(&err, FitError::NoConsensus { image, .. } if image == "view-1"),
+        "{err}"
+    );
+    assert!(err.to_string().contains("view-1"), "{err}");
 }

@@ -36,6 +36,11 @@ const COPLANAR_TOLERANCE: f64 = 1e-9;
 /// 3D points whose third principal spread is below this fraction of the
 /// first also get the planar starts.
 const FLAT_RATIO: f64 = 0.1;
+/// A camera whose two scales differ by more than this factor has collapsed
+/// an axis (pixels ten times taller than wide): least squares on clicks
+/// that no camera explains runs there (one scale towards 0, where the
+/// viewing direction is no longer determined).
+const MIN_ASPECT: f64 = 0.1;
 const SVD_MAX_ITERATIONS: usize = 1000;
 const MAX_ITERATIONS: usize = 100;
 /// Stop when the largest gradient entry of the normalised cost is below this.
@@ -89,6 +94,15 @@ pub enum CameraError {
     CollinearPixels,
     #[error("the camera fit degenerated numerically (coordinates too large or too small?)")]
     Degenerate,
+    #[error("{weights} weights for {clicks} clicks")]
+    WeightCount { weights: usize, clicks: usize },
+    #[error("click {0} has a weight that is not a finite number ≥ 0")]
+    BadWeight(usize),
+    #[error(
+        "only {agreeing} of the {clicks} clicks agree on a camera: more than half of them \
+         disagree (wrong points clicked, or the clicks of another photo?)"
+    )]
+    NoConsensus { agreeing: usize, clicks: usize },
 }
 
 /// Fits `p = diag(αx, αy) [r₁; r₂] X + t` (eqn:camera) to the clicks
@@ -102,39 +116,110 @@ pub fn fit_weak_perspective(
     options: &CameraFitOptions,
 ) -> Result<CameraFit, CameraError> {
     validate(points, pixels)?;
-    let world = Normalisation::of(points).ok_or(CameraError::CoincidentPoints)?;
-    let x = Matrix3xX::from_columns(&points.iter().map(|p| world.apply(p)).collect::<Vec<_>>());
-    let x_svd = x
-        .clone()
-        .try_svd(true, true, f64::EPSILON, SVD_MAX_ITERATIONS)
-        .ok_or(CameraError::Degenerate)?;
-    if is_collinear(x_svd.singular_values.as_slice()) {
-        return Err(CameraError::CollinearPoints);
-    }
-    let pixel_vectors: Vec<Vector2<f64>> = pixels.iter().map(|&q| q.into()).collect();
-    let image = Normalisation::of(&pixel_vectors).ok_or(CameraError::CoincidentPixels)?;
-    let p = Matrix2xX::from_columns(
-        &pixel_vectors
-            .iter()
-            .map(|q| image.apply(q))
-            .collect::<Vec<_>>(),
-    );
-    let p_values = p
-        .clone()
-        .try_svd(false, false, f64::EPSILON, SVD_MAX_ITERATIONS)
-        .ok_or(CameraError::Degenerate)?
-        .singular_values;
-    if is_collinear(p_values.as_slice()) {
-        return Err(CameraError::CollinearPixels);
-    }
-
+    let Frames {
+        world,
+        image,
+        x,
+        x_svd,
+        p,
+    } = Frames::of(points, pixels)?;
     let square = options.square_pixels;
+    let unweighted = vec![1.0; points.len()];
     let best = initial_cameras(&x_svd, &p, square)
         .into_iter()
-        .map(|start| refine(start, &x, &p, square))
+        .map(|start| refine(start, &x, &p, &unweighted, square))
         .min_by(|a, b| a.cost.total_cmp(&b.cost))
         .ok_or(CameraError::Degenerate)?;
-    let camera = denormalise(&best.camera, &world, &image);
+    finish(&best, &world, &image, points, pixels)
+}
+
+/// Refines `start` by Levenberg–Marquardt on the weighted reprojection error
+/// Σₖ ωₖ ‖project(points[k]) − pixels[k]‖² (the robust fit's camera step:
+/// iteratively reweighted least squares, weights ωₖ ≥ 0). The checks are
+/// [`fit_weak_perspective`]'s; `rmse` is over every click, unweighted.
+pub fn refine_weak_perspective(
+    start: &WeakPerspective,
+    points: &[Vec3],
+    pixels: &[[f64; 2]],
+    weights: &[f64],
+    options: &CameraFitOptions,
+) -> Result<CameraFit, CameraError> {
+    validate(points, pixels)?;
+    if weights.len() != points.len() {
+        return Err(CameraError::WeightCount {
+            weights: weights.len(),
+            clicks: points.len(),
+        });
+    }
+    if let Some(k) = weights.iter().position(|w| !(w.is_finite() && *w >= 0.0)) {
+        return Err(CameraError::BadWeight(k));
+    }
+    let frames = Frames::of(points, pixels)?;
+    let root: Vec<f64> = weights.iter().map(|w| w.sqrt()).collect();
+    let start = normalise(start, &frames.world, &frames.image);
+    let refined = refine(start, &frames.x, &frames.p, &root, options.square_pixels);
+    finish(&refined, &frames.world, &frames.image, points, pixels)
+}
+
+/// The clicks in Hartley-normalised frames (DESIGN.md §3.2), checked for
+/// coincident and collinear points and pixels.
+pub(super) struct Frames {
+    pub world: Normalisation<3>,
+    pub image: Normalisation<2>,
+    /// The normalised points and pixels, one column per click.
+    pub x: Matrix3xX<f64>,
+    pub p: Matrix2xX<f64>,
+    /// The SVD of `x`, with both singular bases.
+    pub x_svd: SVD<f64, U3, Dyn>,
+}
+
+impl Frames {
+    pub(super) fn of(points: &[Vec3], pixels: &[[f64; 2]]) -> Result<Frames, CameraError> {
+        let world = Normalisation::of(points).ok_or(CameraError::CoincidentPoints)?;
+        let x = Matrix3xX::from_columns(&points.iter().map(|p| world.apply(p)).collect::<Vec<_>>());
+        let x_svd = x
+            .clone()
+            .try_svd(true, true, f64::EPSILON, SVD_MAX_ITERATIONS)
+            .ok_or(CameraError::Degenerate)?;
+        if is_collinear(x_svd.singular_values.as_slice()) {
+            return Err(CameraError::CollinearPoints);
+        }
+        let pixel_vectors: Vec<Vector2<f64>> = pixels.iter().map(|&q| q.into()).collect();
+        let image = Normalisation::of(&pixel_vectors).ok_or(CameraError::CoincidentPixels)?;
+        let p = Matrix2xX::from_columns(
+            &pixel_vectors
+                .iter()
+                .map(|q| image.apply(q))
+                .collect::<Vec<_>>(),
+        );
+        let spread = p
+            .clone()
+            .try_svd(false, false, f64::EPSILON, SVD_MAX_ITERATIONS)
+            .ok_or(CameraError::Degenerate)?
+            .singular_values;
+        if is_collinear(spread.as_slice()) {
+            return Err(CameraError::CollinearPixels);
+        }
+        Ok(Frames {
+            world,
+            image,
+            x,
+            p,
+            x_svd,
+        })
+    }
+}
+
+/// The pixel camera of a refined normalised one, checked, with its RMSE on
+/// every click.
+fn finish(
+    refined: &Refined,
+    world: &Normalisation<3>,
+    image: &Normalisation<2>,
+    points: &[Vec3],
+    pixels: &[[f64; 2]],
+) -> Result<CameraFit, CameraError> {
+    let camera = denormalise(&refined.camera, world, image);
     let rmse = camera.reprojection_rmse(points, pixels);
     if !is_usable(&camera) || !rmse.is_finite() {
         return Err(CameraError::Degenerate);
@@ -142,11 +227,11 @@ pub fn fit_weak_perspective(
     Ok(CameraFit {
         camera,
         rmse,
-        iterations: best.iterations,
+        iterations: refined.iterations,
     })
 }
 
-fn validate(points: &[Vec3], pixels: &[[f64; 2]]) -> Result<(), CameraError> {
+pub(super) fn validate(points: &[Vec3], pixels: &[[f64; 2]]) -> Result<(), CameraError> {
     if points.len() != pixels.len() {
         return Err(CameraError::LengthMismatch {
             points: points.len(),
@@ -176,7 +261,7 @@ fn is_collinear(singular_values: &[f64]) -> bool {
 /// Hartley normalisation (DESIGN.md §3.2): `x̃ = (x / magnitude − centre) ·
 /// spread` has centroid 0 and mean distance √D to it. Dividing by the largest
 /// coordinate first keeps the sums from overflowing.
-struct Normalisation<const D: usize> {
+pub(super) struct Normalisation<const D: usize> {
     magnitude: f64,
     centre: SVector<f64, D>,
     spread: f64,
@@ -203,7 +288,7 @@ impl<const D: usize> Normalisation<D> {
         })
     }
 
-    fn apply(&self, x: &SVector<f64, D>) -> SVector<f64, D> {
+    pub(super) fn apply(&self, x: &SVector<f64, D>) -> SVector<f64, D> {
         (x / self.magnitude - self.centre) * self.spread
     }
 
@@ -217,10 +302,28 @@ impl<const D: usize> Normalisation<D> {
     }
 }
 
+/// The camera mapping normalised points to normalised pixels, from the one
+/// mapping world points to pixels: the inverse of [`denormalise`],
+/// `α̃ = α k₂ / k₃` and `t̃ = k₂ (diag(α) [r₁; r₂] x̄ + t − p̄)`.
+fn normalise(
+    camera: &WeakPerspective,
+    world: &Normalisation<3>,
+    image: &Normalisation<2>,
+) -> WeakPerspective {
+    let ratio = world.scale() / image.scale();
+    let origin = camera.project(&world.centroid());
+    let centroid = image.centroid();
+    WeakPerspective {
+        scale: camera.scale.map(|a| a / ratio),
+        rotation: camera.rotation,
+        translation: std::array::from_fn(|k| image.scale() * (origin[k] - centroid[k])),
+    }
+}
+
 /// The camera mapping world points to pixels, from the one mapping normalised
 /// points to normalised pixels: with `x̃ = k₃(x − x̄)` and `p̃ = k₂(p − p̄)`,
 /// `α = α̃ k₃ / k₂` and `t = t̃ / k₂ + p̄ − diag(α) [r₁; r₂] x̄`.
-fn denormalise(
+pub(super) fn denormalise(
     normalised: &WeakPerspective,
     world: &Normalisation<3>,
     image: &Normalisation<2>,
@@ -303,7 +406,7 @@ fn planar_completions(a: &Matrix2<f64>) -> [Vector2<f64>; 2] {
 /// pixels). The scales are never negative, since `m Qᵀ = U Σ Uᵀ`, so no row
 /// needs flipping, and `r₃ = r₁ × r₂` completes a proper rotation. Translation
 /// 0. `None` if a scale vanishes.
-fn nearest_camera(m: &Matrix2x3<f64>, square: bool) -> Option<WeakPerspective> {
+pub(super) fn nearest_camera(m: &Matrix2x3<f64>, square: bool) -> Option<WeakPerspective> {
     let svd = m.try_svd(true, true, f64::EPSILON, SVD_MAX_ITERATIONS)?;
     let q = svd.u? * svd.v_t?;
     let mut scale = [0, 1].map(|k| m.row(k).dot(&q.row(k)));
@@ -320,14 +423,17 @@ fn nearest_camera(m: &Matrix2x3<f64>, square: bool) -> Option<WeakPerspective> {
     is_usable(&camera).then_some(camera)
 }
 
-/// Finite parameters and positive scales.
+/// Finite parameters and positive scales, neither below [`MIN_ASPECT`] of
+/// the other.
 fn is_usable(camera: &WeakPerspective) -> bool {
+    let [ax, ay] = camera.scale;
     camera.scale.iter().all(|&a| a.is_finite() && a > 0.0)
+        && ax.min(ay) > MIN_ASPECT * ax.max(ay)
         && camera.translation.iter().all(|t| t.is_finite())
         && camera.rotation.matrix().iter().all(|r| r.is_finite())
 }
 
-struct Refined {
+pub(super) struct Refined {
     camera: WeakPerspective,
     /// Half the sum of squared normalised residuals.
     cost: f64,
@@ -335,15 +441,22 @@ struct Refined {
 }
 
 /// Levenberg–Marquardt with Nielsen's damping update on the reprojection
-/// residuals in the normalised frames, over `δ = (ω, t, α)`: a rotation
+/// residuals in the normalised frames, each scaled by `root[k]` (√ωₖ of a
+/// weighted fit, 1 otherwise), over `δ = (ω, t, α)`: a rotation
 /// increment `R ← exp([ω]ₓ) R`, the translation and the scales (one shared α
 /// with square pixels). Steps leaving a non-positive scale are rejected. Stops
 /// when the gradient or the step is negligible, or after [`MAX_ITERATIONS`].
-fn refine(start: WeakPerspective, x: &Matrix3xX<f64>, p: &Matrix2xX<f64>, square: bool) -> Refined {
+pub(super) fn refine(
+    start: WeakPerspective,
+    x: &Matrix3xX<f64>,
+    p: &Matrix2xX<f64>,
+    root: &[f64],
+    square: bool,
+) -> Refined {
     let mut camera = start;
-    let mut r = residuals(&camera, x, p);
+    let mut r = residuals(&camera, x, p, root);
     let mut cost = 0.5 * r.norm_squared();
-    let mut j = jacobian(&camera, x, square);
+    let mut j = jacobian(&camera, x, root, square);
     let mut damping = INITIAL_DAMPING * j.tr_mul(&j).diagonal().max();
     let mut growth = 2.0;
     let mut iterations = 0;
@@ -368,7 +481,7 @@ fn refine(start: WeakPerspective, x: &Matrix3xX<f64>, p: &Matrix2xX<f64>, square
             break;
         }
         let trial = stepped(&camera, &step, square);
-        let trial_r = residuals(&trial, x, p);
+        let trial_r = residuals(&trial, x, p, root);
         let trial_cost = 0.5 * trial_r.norm_squared();
         let predicted = 0.5 * step.dot(&(&step * damping - &gradient));
         let gain = (cost - trial_cost) / predicted;
@@ -376,7 +489,7 @@ fn refine(start: WeakPerspective, x: &Matrix3xX<f64>, p: &Matrix2xX<f64>, square
             camera = trial;
             r = trial_r;
             cost = trial_cost;
-            j = jacobian(&camera, x, square);
+            j = jacobian(&camera, x, root, square);
             damping *= (1.0 / 3.0f64).max(1.0 - (2.0 * gain - 1.0).powi(3));
             growth = 2.0;
         } else {
@@ -392,34 +505,48 @@ fn refine(start: WeakPerspective, x: &Matrix3xX<f64>, p: &Matrix2xX<f64>, square
     }
 }
 
-/// `[project(x₀) − p₀, …]` flattened as `(u₀, v₀, u₁, v₁, …)`.
-fn residuals(camera: &WeakPerspective, x: &Matrix3xX<f64>, p: &Matrix2xX<f64>) -> DVector<f64> {
+/// `[root₀ (project(x₀) − p₀), …]` flattened as `(u₀, v₀, u₁, v₁, …)`.
+fn residuals(
+    camera: &WeakPerspective,
+    x: &Matrix3xX<f64>,
+    p: &Matrix2xX<f64>,
+    root: &[f64],
+) -> DVector<f64> {
     DVector::from_iterator(
         2 * x.ncols(),
-        x.column_iter().zip(p.column_iter()).flat_map(|(xi, pi)| {
-            let q = camera.project(&xi.into_owned());
-            [q[0] - pi[0], q[1] - pi[1]]
-        }),
+        x.column_iter()
+            .zip(p.column_iter())
+            .zip(root)
+            .flat_map(|((xi, pi), &w)| {
+                let q = camera.project(&xi.into_owned());
+                [(q[0] - pi[0]) * w, (q[1] - pi[1]) * w]
+            }),
     )
 }
 
 /// The Jacobian of [`residuals`] in `δ = (ω, tx, ty, αx, αy)` (or `(ω, tx,
 /// ty, α)` with square pixels) at `δ = 0`. With `y = R x`,
-/// `∂y/∂ω = −[y]ₓ`, so `∂u/∂ω = αx (0, y₃, −y₂)` and `∂v/∂ω = αy (−y₃, 0, y₁)`.
-fn jacobian(camera: &WeakPerspective, x: &Matrix3xX<f64>, square: bool) -> DMatrix<f64> {
+/// `∂y/∂ω = −[y]ₓ`, so `∂u/∂ω = αx (0, y₃, −y₂)` and `∂v/∂ω = αy (−y₃, 0, y₁)`;
+/// click k's rows are scaled by `root[k]`.
+fn jacobian(
+    camera: &WeakPerspective,
+    x: &Matrix3xX<f64>,
+    root: &[f64],
+    square: bool,
+) -> DMatrix<f64> {
     let [ax, ay] = camera.scale;
     let mut j = DMatrix::zeros(2 * x.ncols(), if square { 6 } else { 7 });
-    for (i, xi) in x.column_iter().enumerate() {
+    for (i, (xi, &w)) in x.column_iter().zip(root).enumerate() {
         let y: Vector3<f64> = camera.rotation * xi;
         let (u, v) = (2 * i, 2 * i + 1);
-        j[(u, 1)] = ax * y.z;
-        j[(u, 2)] = -ax * y.y;
-        j[(v, 0)] = -ay * y.z;
-        j[(v, 2)] = ay * y.x;
-        j[(u, 3)] = 1.0;
-        j[(v, 4)] = 1.0;
-        j[(u, 5)] = y.x;
-        j[(v, if square { 5 } else { 6 })] = y.y;
+        j[(u, 1)] = ax * y.z * w;
+        j[(u, 2)] = -ax * y.y * w;
+        j[(v, 0)] = -ay * y.z * w;
+        j[(v, 2)] = ay * y.x * w;
+        j[(u, 3)] = w;
+        j[(v, 4)] = w;
+        j[(u, 5)] = y.x * w;
+        j[(v, if square { 5 } else { 6 })] = y.y * w;
     }
     j
 }
@@ -464,13 +591,14 @@ mod tests {
         let p = Matrix2xX::zeros(x.ncols());
         for square in [false, true] {
             let c = camera(if square { [1.3; 2] } else { [1.3, 0.8] });
-            let j = jacobian(&c, &x, square);
+            let root: Vec<f64> = (0..x.ncols()).map(|k| 0.5 + 0.1 * k as f64).collect();
+            let j = jacobian(&c, &x, &root, square);
             for k in 0..j.ncols() {
                 let h = 1e-6;
                 let mut step = DVector::zeros(j.ncols());
                 step[k] = h;
-                let plus = residuals(&stepped(&c, &step, square), &x, &p);
-                let minus = residuals(&stepped(&c, &(-step), square), &x, &p);
+                let plus = residuals(&stepped(&c, &step, square), &x, &p, &root);
+                let minus = residuals(&stepped(&c, &(-step), square), &x, &p, &root);
                 let numeric = (plus - minus) / (2.0 * h);
                 assert!((numeric - j.column(k)).amax() < 1e-8, "column {k}");
             }

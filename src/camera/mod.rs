@@ -3,11 +3,16 @@
 //!
 //! Pixels follow `annotations.json`: origin at the top-left corner, y down.
 //! A proper rotation whose second row points down in the world expresses that
-//! with positive scales. [`fit`] fits the camera to clicks (DESIGN.md §3.2).
+//! with positive scales. [`fit`] fits the camera to clicks (DESIGN.md §3.2);
+//! [`robust`] finds one that wrong clicks cannot drag.
 
 pub mod fit;
+pub mod robust;
 
-pub use fit::{fit_weak_perspective, CameraError, CameraFit, CameraFitOptions};
+pub use fit::{
+    fit_weak_perspective, refine_weak_perspective, CameraError, CameraFit, CameraFitOptions,
+};
+pub use robust::{consensus_camera, fit_robust, Consensus, RobustFit};
 
 use crate::mesh::Vec3;
 use nalgebra::{Matrix3, Rotation3};
@@ -39,6 +44,19 @@ impl WeakPerspective {
             self.scale[0] * m.row(0).transpose().dot(x) + self.translation[0],
             self.scale[1] * m.row(1).transpose().dot(x) + self.translation[1],
         ]
+    }
+
+    /// ‖project(points[k]) − pixels[k]‖ for every k, pixels.
+    pub fn residual_norms(&self, points: &[Vec3], pixels: &[[f64; 2]]) -> Vec<f64> {
+        assert_eq!(points.len(), pixels.len(), "one pixel per point");
+        points
+            .iter()
+            .zip(pixels)
+            .map(|(x, p)| {
+                let q = self.project(x);
+                (q[0] - p[0]).hypot(q[1] - p[1])
+            })
+            .collect()
     }
 
     /// Root mean square reprojection error in pixels, per coordinate:

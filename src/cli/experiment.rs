@@ -40,9 +40,20 @@ pub struct Table1Args {
     /// k-means parts of the template, each clicked at least once per view.
     #[arg(long, default_value_t = 15, value_parser = clap::value_parser!(u32).range(1..=1000))]
     parts: u32,
-    /// Seed of the poses, views, clicks and parts.
+    /// Seed of the poses, views, clicks, parts and click errors.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// σ of Gaussian noise on every pixel coordinate of the clicks.
+    #[arg(long, default_value_t = 0.0)]
+    noise_px: f64,
+    /// Mis-clicks per image: a click moved to the projection of another
+    /// surface point at least 15% of the diagonal away.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=50_000))]
+    outliers: u32,
+    /// Pairs of clicks per image whose pixels are exchanged (at least 15% of
+    /// the diagonal apart).
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=25_000))]
+    swaps: u32,
     /// The convex solver of the bounded modes.
     #[arg(long, default_value = "admm")]
     solver: SolverKind,
@@ -75,6 +86,9 @@ fn run_table1(args: &Table1Args) -> Result<Table1> {
         clicks: args.clicks as usize,
         parts: args.parts as usize,
         seed: args.seed,
+        noise_px: args.noise_px,
+        outliers: args.outliers as usize,
+        swaps: args.swaps as usize,
     };
     let views = make_views(&set, &protocol)?;
     let template = prepare(
@@ -122,21 +136,39 @@ fn run_table1(args: &Table1Args) -> Result<Table1> {
         return Err(e);
     }
     println!(
-        "Table 1: {} images ({} poses × {} views), {} clicks ({} parts), {} tets, solver {}",
+        "Table 1: {} images ({} poses × {} views), {} clicks ({} parts; noise {} px, {} mis-clicks, {} swaps), {} tets, solver {}, robust {}",
         table.images,
         set.poses.len(),
         protocol.views,
         protocol.clicks,
         protocol.parts,
+        protocol.noise_px,
+        protocol.outliers,
+        protocol.swaps,
         table.tets,
-        table.solver
+        table.solver,
+        if params.robust { "on" } else { "off" }
     );
-    println!("{} {:>9}", metrics_header("method"), "seconds");
+    println!(
+        "{} {:>9} {:>15} {:>13}",
+        metrics_header("method"),
+        "seconds",
+        "planted flagged",
+        "good flagged"
+    );
     for row in &table.rows {
+        let (planted, good) = row.flags.map_or((String::new(), String::new()), |f| {
+            (
+                format!("{}/{}", f.planted_flagged, f.planted),
+                format!("{}/{}", f.good_flagged, f.good),
+            )
+        });
         println!(
-            "{} {:>9.1}",
+            "{} {:>9.1} {:>15} {:>13}",
             metrics_row(&row.method, &row.mean),
-            row.seconds
+            row.seconds,
+            planted,
+            good
         );
     }
     if let Some(out) = &args.out {
@@ -211,15 +243,22 @@ fn write_views(out: &Path, set: &PoseSet, views: &Views) -> Result<()> {
     )
 }
 
-/// The table as Markdown, the paper's layout plus run times.
+/// The table as Markdown, the paper's layout plus run times and the
+/// suspect clicks (planted flagged / planted, good flagged / good).
 fn markdown(table: &Table1) -> String {
     let mut text = String::from(
-        "| method | mean dist | stretch | edge | area | angle | seconds |\n|---|---|---|---|---|---|---|\n",
+        "| method | mean dist | stretch | edge | area | angle | seconds | planted flagged | good flagged |\n|---|---|---|---|---|---|---|---|---|\n",
     );
     for row in &table.rows {
         let m = &row.mean;
+        let (planted, good) = row.flags.map_or((String::new(), String::new()), |f| {
+            (
+                format!("{}/{}", f.planted_flagged, f.planted),
+                format!("{}/{}", f.good_flagged, f.good),
+            )
+        });
         text.push_str(&format!(
-            "| {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} | {:.1} |\n",
+            "| {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} | {:.1} | {planted} | {good} |\n",
             row.method, m.mean_distance, m.stretch, m.edge, m.area, m.angle, row.seconds
         ));
     }

@@ -97,6 +97,19 @@ pub struct MethodOptions {
     /// Force square pixels (αx = αy).
     #[arg(long)]
     square_pixels: bool,
+    /// Robust cameras and clicks (`on`): wrong clicks are found, left out of
+    /// the fit and flagged in clicks.json; `off` trusts every click.
+    #[arg(long, default_value = "on", value_name = "on|off", value_parser = on_off, action = clap::ArgAction::Set)]
+    robust: bool,
+}
+
+/// `on` or `off`.
+fn on_off(text: &str) -> Result<bool, String> {
+    match text {
+        "on" => Ok(true),
+        "off" => Ok(false),
+        _ => Err(format!("expected `on` or `off`, not {text:?}")),
+    }
 }
 
 impl MethodOptions {
@@ -119,6 +132,7 @@ impl MethodOptions {
             steps: self.steps as usize,
             max_iter: self.max_iter as usize,
             square_pixels: self.square_pixels,
+            robust: self.robust,
             ..FitParams::default()
         })
     }

@@ -2,6 +2,7 @@
 //! and the convex problem, along an annealed schedule (DESIGN.md §3.4–3.5).
 
 pub mod output;
+pub mod robust;
 
 use crate::annotations::Annotations;
 use crate::camera::fit::{fit_weak_perspective, CameraFitOptions};
@@ -10,11 +11,13 @@ use crate::mesh::Vec3;
 use crate::prepare::PreparedTemplate;
 use crate::solve::unbounded::LeastSquaresSolver;
 use crate::solve::{
-    stiffness, Bounds, ConvexProblem, ConvexSolver, Energy, ImageTerm, SolveError, SolverKind,
+    stiffness, Bounds, ClickTerm, ConvexProblem, ConvexSolver, Energy, ImageTerm, SolveError,
+    SolverKind,
 };
 use crate::tet::deform::{closest_rotation, distortion as tet_distortion, DeformationGradient};
 use crate::tet::embed::{apply_row, MlsRow};
 use nalgebra::{Matrix2x3, Matrix3, Rotation3, Vector2};
+use robust::ClickVerdict;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
@@ -85,6 +88,14 @@ pub struct FitParams {
     pub uniform_max: f64,
     /// Force αx = αy in the cameras.
     pub square_pixels: bool,
+    /// Find the wrong clicks and leave them out of the fit ([`robust`]);
+    /// off, every click counts fully.
+    #[serde(default = "robust_by_default")]
+    pub robust: bool,
+}
+
+fn robust_by_default() -> bool {
+    FitParams::default().robust
 }
 
 impl Default for FitParams {
@@ -99,6 +110,7 @@ impl Default for FitParams {
             tolerance: 1e-3,
             uniform_max: 2.0,
             square_pixels: false,
+            robust: true,
         }
     }
 }
@@ -142,6 +154,8 @@ pub struct ProgressRecord {
     pub max_distortion_over_bound: f64,
     /// Tets with det A ≤ 0, over all images.
     pub flipped_tets: usize,
+    /// Suspect clicks after this step, over all images ([`robust`]).
+    pub suspect_clicks: usize,
     pub stiffness: StiffnessSummary,
     /// The solver statuses of this step's solves, deduplicated.
     pub solver_status: String,
@@ -159,6 +173,8 @@ pub struct ImageFit {
     /// Template units → pixels.
     pub camera: WeakPerspective,
     pub reprojection_rmse_px: f64,
+    /// The verdict on each click, in the order submitted.
+    pub clicks: Vec<ClickVerdict>,
 }
 
 /// The result of [`fit`].
@@ -197,6 +213,15 @@ impl FitResult {
 pub enum FitError {
     #[error("image {image}: {message}")]
     Image { image: String, message: String },
+    #[error(
+        "image {image}: only {agreeing} of its {clicks} clicks agree on a camera of the fitted \
+         animal; more than half disagree (wrong points clicked, or the clicks of another photo?)"
+    )]
+    NoConsensus {
+        image: String,
+        agreeing: usize,
+        clicks: usize,
+    },
     #[error("the annotations are invalid: {0}")]
     Annotations(String),
     #[error("mode `prior` needs a prior (--prior stiffness.json)")]
@@ -258,6 +283,9 @@ struct ImageState {
     vertices: Vec<Vec3>,
     /// Normalised camera: unit-diagonal template → normalised image.
     camera: WeakPerspective,
+    /// The clicks' weights ω (λω in the convex problem): Tukey weights in
+    /// the detection pass, 0 or 1 in the fit, all 1 without `robust`.
+    weights: Vec<f64>,
 }
 
 /// What to fit: a prepared template, its annotated images, the mode and its
@@ -284,7 +312,9 @@ pub fn solver_for(
 }
 
 /// Fits every image of the job (Algorithm 1). `progress` receives one record
-/// per schedule step; `cancel` is checked between iterations.
+/// per schedule step; `cancel` is checked between iterations. With
+/// `params.robust`, a short detection pass first finds the wrong clicks,
+/// which the fit then leaves out ([`robust`]).
 pub fn fit(
     job: &FitJob,
     solver: &mut dyn ConvexSolver,
@@ -292,60 +322,206 @@ pub fn fit(
     cancel: &AtomicBool,
 ) -> Result<FitResult, FitError> {
     let start = Instant::now();
-    let FitJob {
-        template,
-        annotations,
-        mode,
-        prior,
-        params,
-    } = *job;
-    annotations.validate(&template.surface).map_err(|issues| {
-        FitError::Annotations(
-            issues
-                .iter()
-                .map(|i| i.to_string())
-                .collect::<Vec<_>>()
-                .join("; "),
-        )
-    })?;
-    let m = template.tets.tets.len();
-    if let Some(p) = prior {
-        if p.len() != m {
-            return Err(FitError::PriorMismatch {
-                prior: p.len(),
-                tets: m,
-            });
+    let setup = Setup::new(job)?;
+    let weights = if job.params.robust {
+        let detection = robust::detection_params(job.params);
+        let schedule = schedule(job.mode, job.prior, &detection, setup.tets())?;
+        let pass = run_pass(
+            &setup,
+            &schedule,
+            &detection,
+            Weighting::Robust,
+            solver,
+            &mut |_| {},
+            cancel,
+        )?;
+        solver.reset();
+        robust::kept_clicks(&setup, &pass.states)?
+    } else {
+        setup
+            .images
+            .iter()
+            .map(|i| vec![1.0; i.rows.len()])
+            .collect()
+    };
+    let schedule = schedule(job.mode, job.prior, job.params, setup.tets())?;
+    let pass = run_pass(
+        &setup,
+        &schedule,
+        job.params,
+        Weighting::Fixed(&weights),
+        solver,
+        progress,
+        cancel,
+    )?;
+    if job.params.robust {
+        for (state, image) in pass.states.iter().zip(&setup.images) {
+            robust::check_agreement(image, state, job.params)?;
         }
     }
+    let template = setup.template;
     let norm = template.normalization;
-    let rest: Vec<Vec3> = template
-        .tets
-        .vertices
+    let images = pass
+        .states
         .iter()
-        .map(|v| norm.apply(v))
-        .collect();
-    let unit_tets = crate::tet::TetMesh {
-        vertices: rest.clone(),
-        tets: template.tets.tets.clone(),
-    };
-    let gradient = DeformationGradient::new(&unit_tets)?;
-    let images = image_data(template, annotations);
-    let centroid = rest.iter().sum::<Vec3>() / rest.len().max(1) as f64;
-    let pin = (0..rest.len())
-        .min_by(|&a, &b| {
-            (rest[a] - centroid)
-                .norm()
-                .total_cmp(&(rest[b] - centroid).norm())
+        .zip(&setup.images)
+        .map(|(state, image)| {
+            let tet_vertices: Vec<Vec3> = state.vertices.iter().map(|v| norm.invert(v)).collect();
+            let (camera, rmse) = pixel_camera(&state.camera, image, template, &state.vertices);
+            ImageFit {
+                id: image.id.clone(),
+                surface: template.embedding.apply(&tet_vertices),
+                tet_vertices,
+                camera,
+                reprojection_rmse_px: rmse,
+                clicks: robust::verdicts(image, state, template),
+            }
         })
-        .unwrap_or(0) as u32;
+        .collect();
+    Ok(FitResult {
+        mode: job.mode,
+        params: *job.params,
+        images,
+        bounds: pass.bounds,
+        energy: pass.energy,
+        records: pass.records,
+        solver_statuses: pass.statuses,
+        solves: pass.solves,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
 
-    let schedule = schedule(mode, prior, params, m)?;
+/// What every pass of a fit shares: the checked job, the tet mesh in
+/// normalised units and its deformation gradient, the images' clicks and
+/// the pinned tet vertex.
+struct Setup<'a> {
+    template: &'a PreparedTemplate,
+    mode: Mode,
+    rest: Vec<Vec3>,
+    gradient: DeformationGradient,
+    images: Vec<ImageData>,
+    pin: u32,
+}
+
+impl Setup<'_> {
+    fn new<'a>(job: &FitJob<'a>) -> Result<Setup<'a>, FitError> {
+        let FitJob {
+            template,
+            annotations,
+            mode,
+            prior,
+            ..
+        } = *job;
+        annotations.validate(&template.surface).map_err(|issues| {
+            FitError::Annotations(
+                issues
+                    .iter()
+                    .map(|i| i.to_string())
+                    .collect::<Vec<_>>()
+                    .join("; "),
+            )
+        })?;
+        let m = template.tets.tets.len();
+        if let Some(p) = prior {
+            if p.len() != m {
+                return Err(FitError::PriorMismatch {
+                    prior: p.len(),
+                    tets: m,
+                });
+            }
+        }
+        let norm = template.normalization;
+        let rest: Vec<Vec3> = template
+            .tets
+            .vertices
+            .iter()
+            .map(|v| norm.apply(v))
+            .collect();
+        let unit_tets = crate::tet::TetMesh {
+            vertices: rest.clone(),
+            tets: template.tets.tets.clone(),
+        };
+        let gradient = DeformationGradient::new(&unit_tets)?;
+        let images = image_data(template, annotations);
+        let centroid = rest.iter().sum::<Vec3>() / rest.len().max(1) as f64;
+        let pin = (0..rest.len())
+            .min_by(|&a, &b| {
+                (rest[a] - centroid)
+                    .norm()
+                    .total_cmp(&(rest[b] - centroid).norm())
+            })
+            .unwrap_or(0) as u32;
+        Ok(Setup {
+            template,
+            mode,
+            rest,
+            gradient,
+            images,
+            pin,
+        })
+    }
+
+    fn tets(&self) -> usize {
+        self.gradient.tets()
+    }
+}
+
+/// How a pass weighs the clicks.
+#[derive(Debug, Clone, Copy)]
+enum Weighting<'w> {
+    /// Reweighted at every outer iteration ([`robust::robust_camera`]).
+    Robust,
+    /// Fixed per image and click (1 counts fully, 0 leaves a click out),
+    /// with the least-squares camera of the clicks that count.
+    Fixed(&'w [Vec<f64>]),
+}
+
+/// The end of one pass over a schedule.
+struct Pass {
+    states: Vec<ImageState>,
+    bounds: Vec<f64>,
+    energy: Energy,
+    records: Vec<ProgressRecord>,
+    statuses: Vec<String>,
+    solves: Vec<SolveStats>,
+}
+
+/// Algorithm 1 over `schedule` from the rest pose: per step, up to
+/// `params.max_iter` outer iterations of cameras, rotations and one convex
+/// solve, until the relative change of U or of the energy is below
+/// `params.tolerance`.
+fn run_pass(
+    setup: &Setup,
+    schedule: &[Bounds],
+    params: &FitParams,
+    weighting: Weighting,
+    solver: &mut dyn ConvexSolver,
+    progress: &mut dyn FnMut(&ProgressRecord),
+    cancel: &AtomicBool,
+) -> Result<Pass, FitError> {
+    let Setup {
+        template,
+        mode,
+        rest,
+        gradient,
+        images,
+        pin,
+    } = setup;
+    let (template, mode, pin) = (*template, *mode, *pin);
+    let m = setup.tets();
+    let camera = |image: &ImageData, k: usize, vertices: &[Vec3], progress: f64| match weighting {
+        Weighting::Robust => robust::robust_camera(image, vertices, params, progress),
+        Weighting::Fixed(weights) => fit_camera(image, vertices, &weights[k], params),
+    };
     let mut states: Vec<ImageState> = images
         .iter()
-        .map(|image| {
+        .enumerate()
+        .map(|(k, image)| {
+            let (camera, weights) = camera(image, k, rest, 0.0)?;
             Ok(ImageState {
                 vertices: rest.clone(),
-                camera: fit_camera(image, &rest, params)?,
+                camera,
+                weights,
             })
         })
         .collect::<Result<_, FitError>>()?;
@@ -361,6 +537,8 @@ pub fn fit(
     };
     for (step, stage) in schedule.iter().enumerate() {
         let step_start = Instant::now();
+        // how far along the schedule: the robust weights' scale follows it
+        let along = step as f64 / (schedule.len().max(2) - 1) as f64;
         let mut previous_energy: Option<f64> = None;
         let mut stop_reason = "max_iter";
         let mut iterations = 0;
@@ -379,16 +557,16 @@ pub fn fit(
                 return Err(FitError::Cancelled);
             }
             iterations += 1;
-            for (state, image) in states.iter_mut().zip(&images) {
-                state.camera = fit_camera(image, &state.vertices, params)?;
+            for (k, (state, image)) in states.iter_mut().zip(images).enumerate() {
+                (state.camera, state.weights) = camera(image, k, &state.vertices, along)?;
             }
             let terms: Vec<ImageTerm> = states
                 .iter()
-                .zip(&images)
-                .map(|(state, image)| image_term(state, image, &gradient, pin))
+                .zip(images)
+                .map(|(state, image)| image_term(state, image, gradient, pin))
                 .collect();
             let problem = ConvexProblem {
-                gradient: &gradient,
+                gradient,
                 images: terms,
                 lambda: params.lambda,
                 bounds: stage.clone(),
@@ -433,7 +611,13 @@ pub fn fit(
                 statuses.push(s.clone());
             }
         }
-        let distortion = distortion(&gradient, &states, &bounds, mode, params.eps);
+        let distortion = distortion(gradient, &states, &bounds, mode, params.eps);
+        let suspect_clicks = states
+            .iter()
+            .zip(images)
+            .flat_map(|(state, image)| robust::verdicts(image, state, template))
+            .filter(|v| v.suspect)
+            .count();
         let record = ProgressRecord {
             step: step + 1,
             of: schedule.len(),
@@ -450,13 +634,14 @@ pub fn fit(
             energy,
             reprojection_rmse_px: states
                 .iter()
-                .zip(&images)
+                .zip(images)
                 .map(|(s, i)| pixel_camera(&s.camera, i, template, &s.vertices).1)
                 .sum::<f64>()
                 / states.len().max(1) as f64,
             max_distortion: distortion.max,
             max_distortion_over_bound: distortion.max_over_bound,
             flipped_tets: distortion.flipped,
+            suspect_clicks,
             stiffness: summary(mode, &bounds, params.eps),
             solver_status: step_statuses.join(","),
             seconds: step_start.elapsed().as_secs_f64(),
@@ -464,31 +649,13 @@ pub fn fit(
         progress(&record);
         records.push(record);
     }
-    let images = states
-        .iter()
-        .zip(&images)
-        .map(|(state, image)| {
-            let tet_vertices: Vec<Vec3> = state.vertices.iter().map(|v| norm.invert(v)).collect();
-            let (camera, rmse) = pixel_camera(&state.camera, image, template, &state.vertices);
-            ImageFit {
-                id: image.id.clone(),
-                surface: template.embedding.apply(&tet_vertices),
-                tet_vertices,
-                camera,
-                reprojection_rmse_px: rmse,
-            }
-        })
-        .collect();
-    Ok(FitResult {
-        mode,
-        params: *params,
-        images,
+    Ok(Pass {
+        states,
         bounds,
         energy,
         records,
-        solver_statuses: statuses,
+        statuses,
         solves,
-        seconds: start.elapsed().as_secs_f64(),
     })
 }
 
@@ -564,19 +731,28 @@ fn image_data(template: &PreparedTemplate, annotations: &Annotations) -> Vec<Ima
         .collect()
 }
 
-/// The normalised camera of `image` for the current vertices.
+/// The least-squares camera (DESIGN.md §3.2) of the clicks of `image`
+/// whose weight is not 0, for the normalised tet vertices `vertices`, and
+/// `weights` again for the clicks.
 fn fit_camera(
     image: &ImageData,
     vertices: &[Vec3],
+    weights: &[f64],
     params: &FitParams,
-) -> Result<WeakPerspective, FitError> {
-    let points: Vec<Vec3> = image.rows.iter().map(|r| apply_row(r, vertices)).collect();
-    let targets: Vec<[f64; 2]> = image.targets.iter().map(|t| [t.x, t.y]).collect();
+) -> Result<(WeakPerspective, Vec<f64>), FitError> {
+    let (points, targets): (Vec<Vec3>, Vec<[f64; 2]>) = image
+        .rows
+        .iter()
+        .zip(&image.targets)
+        .zip(weights)
+        .filter(|(_, &w)| w > 0.0)
+        .map(|((r, t), _)| (apply_row(r, vertices), [t.x, t.y]))
+        .unzip();
     let options = CameraFitOptions {
         square_pixels: params.square_pixels,
     };
     fit_weak_perspective(&points, &targets, &options)
-        .map(|fit| fit.camera)
+        .map(|fit| (fit.camera, weights.to_vec()))
         .map_err(|e| FitError::Image {
             image: image.id.clone(),
             message: e.to_string(),
@@ -603,8 +779,13 @@ fn image_term(
         clicks: image
             .rows
             .iter()
-            .cloned()
-            .zip(image.targets.iter().copied())
+            .zip(&image.targets)
+            .zip(&state.weights)
+            .map(|((row, target), &weight)| ClickTerm {
+                row: row.clone(),
+                target: *target,
+                weight,
+            })
             .collect(),
         rotations: gradient
             .apply(&state.vertices)

@@ -1,6 +1,8 @@
 //! The artefacts of a fit (DESIGN.md §2): deformed meshes, stiffness,
-//! cameras, progress and report — the same bytes for the CLI and the service.
+//! cameras, the clicks' verdicts, progress and report — the same bytes for
+//! the CLI and the service.
 
+use super::robust::ClickVerdict;
 use super::{FitParams, FitResult, Mode, ProgressRecord};
 use crate::camera::CameraRecord;
 use crate::fsutil::write_atomic;
@@ -83,6 +85,36 @@ pub struct FitReport {
     pub flipped_tets: usize,
     pub solver_statuses: Vec<String>,
     pub reprojection_rmse_px: Vec<f64>,
+    /// Suspect clicks per image, in image order (`clicks.json`).
+    pub suspect_clicks: Vec<usize>,
+}
+
+/// `clicks.json`: the fit's verdict on every click (DESIGN.md §2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClicksFile {
+    pub images: Vec<ImageClicks>,
+}
+
+/// One image's entry of [`ClicksFile`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ImageClicks {
+    pub id: String,
+    pub clicks: Vec<ClickVerdict>,
+}
+
+impl ClicksFile {
+    pub fn of(result: &FitResult) -> ClicksFile {
+        ClicksFile {
+            images: result
+                .images
+                .iter()
+                .map(|i| ImageClicks {
+                    id: i.id.clone(),
+                    clicks: i.clicks.clone(),
+                })
+                .collect(),
+        }
+    }
 }
 
 /// Per template vertex stiffness: mean s of the tets at each tet vertex,
@@ -239,6 +271,10 @@ pub fn write_fit(
         .collect();
     files.push(("cameras.json".into(), serde_json::to_vec_pretty(&cameras)?));
     files.push((
+        "clicks.json".into(),
+        serde_json::to_vec_pretty(&ClicksFile::of(result))?,
+    ));
+    files.push((
         "progress.jsonl".into(),
         progress_lines(&result.records)?.into_bytes(),
     ));
@@ -284,6 +320,11 @@ pub fn report(template: &PreparedTemplate, result: &FitResult, solver: &str) -> 
             .images
             .iter()
             .map(|i| i.reprojection_rmse_px)
+            .collect(),
+        suspect_clicks: result
+            .images
+            .iter()
+            .map(|i| i.clicks.iter().filter(|c| c.suspect).count())
             .collect(),
     }
 }

@@ -2,7 +2,7 @@
 //! cameras Πᵢ and rotations R_ij, find every image's deformed tet vertices
 //! U_i (and, in `proposed` mode, the shared stiffness s) minimising
 //!
-//! f = (1/N) Σᵢ [ Σⱼ wⱼ ‖A_ij(U_i) − R_ij‖²_F + λ Σₖ ‖Mᵢ U_i α_ik + tᵢ − p_ik‖²
+//! f = (1/N) Σᵢ [ Σⱼ wⱼ ‖A_ij(U_i) − R_ij‖²_F + λ Σₖ ω_ik ‖Mᵢ U_i α_ik + tᵢ − p_ik‖²
 //!               + (vᵢ · u_{i,pin} − dᵢ)² ] + η ‖s‖₁
 //!
 //! subject to, for `Bounds::Fixed` / `Bounds::Learned`, with c_j the bound:
@@ -15,6 +15,10 @@
 //! the depth of one tet vertex. It is zero at every minimiser, so it changes
 //! nothing else, and unlike a centroid pin it keeps the system sparse.
 //! [`Energy`] leaves it out.
+//!
+//! ω_ik ∈ [0, 1] is click k's weight: 1 for every click of a plain fit (the
+//! paper's f_POS, eqn:func_pos), the robust fit's weights otherwise
+//! (`fit::robust`): a per-click λ, so the program stays the same convex one.
 //!
 //! Everything here is in normalised units (template: unit bounding-box
 //! diagonal; clicks: centred, mean distance √2).
@@ -58,10 +62,32 @@ pub struct ImageTerm {
     pub view: Vec3,
     /// The tet vertex whose depth is pinned, and dᵢ, its depth along `view`.
     pub pin: (u32, f64),
-    /// Clicks: the MLS row α_ik over the tet vertices and the target p_ik.
-    pub clicks: Vec<(MlsRow, Vector2<f64>)>,
+    /// The clicks of the image.
+    pub clicks: Vec<ClickTerm>,
     /// R_ij, one proper rotation per tet.
     pub rotations: Vec<Matrix3<f64>>,
+}
+
+/// One click of an image term: ω_ik ‖Mᵢ U_i α_ik + tᵢ − p_ik‖².
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClickTerm {
+    /// The MLS row α_ik over the tet vertices.
+    pub row: MlsRow,
+    /// The target p_ik, normalised image coordinates.
+    pub target: Vector2<f64>,
+    /// ω_ik ≥ 0, a factor on λ for this click.
+    pub weight: f64,
+}
+
+impl ClickTerm {
+    /// A click of weight 1.
+    pub fn new(row: MlsRow, target: Vector2<f64>) -> ClickTerm {
+        ClickTerm {
+            row,
+            target,
+            weight: 1.0,
+        }
+    }
 }
 
 /// The convex problem for all images of a job.
@@ -79,7 +105,7 @@ pub struct ConvexProblem<'a> {
 pub struct Energy {
     /// (1/N) Σᵢ Σⱼ wⱼ ‖A_ij − R_ij‖²_F
     pub deform: f64,
-    /// (1/N) Σᵢ Σₖ ‖Mᵢ U_i α_ik + tᵢ − p_ik‖² (before the factor λ)
+    /// (1/N) Σᵢ Σₖ ω_ik ‖Mᵢ U_i α_ik + tᵢ − p_ik‖² (before the factor λ)
     pub position: f64,
     /// ‖s‖₁ (before the factor η)
     pub stiffness: f64,
@@ -184,6 +210,10 @@ pub trait ConvexSolver {
     /// asks for less while it is far from converged). The direct
     /// least-squares solver ignores it.
     fn relax_to(&mut self, _accuracy: f64) {}
+
+    /// Forgets what earlier solves left behind (warm starts, layouts): the
+    /// next solve is a fresh solver's.
+    fn reset(&mut self) {}
 }
 
 impl ConvexProblem<'_> {
@@ -213,10 +243,19 @@ impl ConvexProblem<'_> {
                 || !image
                     .clicks
                     .iter()
-                    .flat_map(|(row, _)| row)
+                    .flat_map(|click| &click.row)
                     .all(|&(k, _)| in_range(k))
             {
                 return Err(SolveError::Unsupported("vertex indices beyond the mesh"));
+            }
+            if !image
+                .clicks
+                .iter()
+                .all(|c| c.weight.is_finite() && c.weight >= 0.0)
+            {
+                return Err(SolveError::Unsupported(
+                    "click weights that are not finite and ≥ 0",
+                ));
             }
         }
         Ok(())
@@ -233,9 +272,10 @@ impl ConvexProblem<'_> {
             position += image
                 .clicks
                 .iter()
-                .map(|(row, target)| {
-                    let x = apply_row(row, u);
-                    (image.projection * x + image.translation - target).norm_squared()
+                .map(|click| {
+                    let x = apply_row(&click.row, u);
+                    click.weight
+                        * (image.projection * x + image.translation - click.target).norm_squared()
                 })
                 .sum::<f64>();
         }

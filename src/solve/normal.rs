@@ -3,11 +3,11 @@
 //!
 //! For targets T_j and a weight κ > 0 the system minimises
 //!
-//! κ Σⱼ wⱼ ‖A_j(U) − T_j‖²_F + λ Σₖ ‖M U α_k + t − p_k‖² + (v · u_pin − d)²,
+//! κ Σⱼ wⱼ ‖A_j(U) − T_j‖²_F + λ Σₖ ω_k ‖M U α_k + t − p_k‖² + (v · u_pin − d)²,
 //!
 //! i.e. H x = b with H = κ L ⊗ I₃ + λ K ⊗ MᵀM + e eᵀ ⊗ v vᵀ, where
-//! L = Gᵀ W G (the tet mesh's volume-weighted Laplacian) and K = Σₖ α_k α_kᵀ
-//! (the clicks' MLS rows). With κ = 1 and T = R it is the unbounded problem;
+//! L = Gᵀ W G (the tet mesh's volume-weighted Laplacian) and K = Σₖ ω_k α_k α_kᵀ
+//! (the clicks' MLS rows and weights). With κ = 1 and T = R it is the unbounded problem;
 //! the ADMM U-step uses κ = 1 + ρ and T = (R + ρ B) / (1 + ρ).
 //!
 //! In the camera's frame E = [e₁ e₂ v] (the eigenvectors of MᵀM = μ₁e₁e₁ᵀ +
@@ -66,6 +66,10 @@ pub struct ImageSystem {
     /// The clicks' MLS rows and the pinned vertex the pattern was built for.
     rows: Vec<MlsRow>,
     pin: usize,
+    /// The clicks' weights ω_k that `gram` holds, and the slot of every
+    /// α_ka α_kc of K in the order [`gram_values`] visits them.
+    weights: Vec<f64>,
+    gram_slots: Vec<usize>,
     camera: CameraFrame,
     /// The factors of κL + λμ₁K, κL + λμ₂K, κL + e eᵀ.
     factors: [Llt<usize, f64>; 3],
@@ -100,33 +104,32 @@ impl ImageSystem {
         kappa: f64,
     ) -> Result<ImageSystem, SolveError> {
         let n = vertices;
-        let rows: Vec<MlsRow> = image.clicks.iter().map(|(row, _)| row.clone()).collect();
+        let rows: Vec<MlsRow> = image.clicks.iter().map(|c| c.row.clone()).collect();
+        let weights: Vec<f64> = image.clicks.iter().map(|c| c.weight).collect();
         let pin = image.pin.0 as usize;
-        let mut gram_entries = Vec::new();
-        for row in &rows {
-            for &(a, alpha_a) in row {
-                for &(c, alpha_c) in row {
-                    gram_entries.push((a as usize, c as usize, alpha_a * alpha_c));
-                }
-            }
-        }
+        let gram_pairs = rows.iter().flat_map(|row| {
+            row.iter()
+                .flat_map(|&(a, _)| row.iter().map(move |&(c, _)| (a as usize, c as usize)))
+        });
         let indices: Vec<Pair<usize, usize>> = laplacian
             .entries
             .iter()
-            .chain(&gram_entries)
-            .map(|&(a, c, _)| Pair::new(a, c))
-            .chain([Pair::new(pin, pin)])
+            .map(|&(a, c, _)| (a, c))
+            .chain(gram_pairs.clone())
+            .chain([(pin, pin)])
+            .map(|(a, c)| Pair::new(a, c))
             .collect();
         let (pattern, _) =
             SymbolicSparseColMat::try_new_from_indices(n, n, &indices).map_err(singular)?;
-        let on_pattern = |entries: &[(usize, usize, f64)]| -> Result<Vec<f64>, SolveError> {
-            let mut values = vec![0.0; pattern.row_idx().len()];
-            for &(a, c, value) in entries {
-                values[slot(&pattern, a, c)?] += value;
-            }
-            Ok(values)
-        };
-        let (laplacian, gram) = (on_pattern(&laplacian.entries)?, on_pattern(&gram_entries)?);
+        let mut values = vec![0.0; pattern.row_idx().len()];
+        for &(a, c, value) in &laplacian.entries {
+            values[slot(&pattern, a, c)?] += value;
+        }
+        let laplacian = values;
+        let gram_slots = gram_pairs
+            .map(|(a, c)| slot(&pattern, a, c))
+            .collect::<Result<Vec<_>, _>>()?;
+        let gram = gram_values(&rows, &weights, &gram_slots, laplacian.len());
         let pin_slot = slot(&pattern, pin, pin)?;
         let symbolic = SymbolicLlt::try_new(pattern.as_ref(), Side::Lower).map_err(singular)?;
         let camera = CameraFrame::of(image, lambda, n)?;
@@ -145,16 +148,19 @@ impl ImageSystem {
             pin_slot,
             rows,
             pin,
+            weights,
+            gram_slots,
             camera,
             factors,
             kappa,
         })
     }
 
-    /// Refactors the systems for a new camera (or λ, κ) of the same mesh.
-    /// The pattern and its symbolic factorisation are kept when the clicks
-    /// and the pin are those it was built for; otherwise the system is built
-    /// anew from `laplacian`, which is called only then.
+    /// Refactors the systems for a new camera (or λ, κ, click weights) of
+    /// the same mesh. The pattern and its symbolic factorisation are kept
+    /// when the clicks' MLS rows and the pin are those it was built for;
+    /// otherwise the system is built anew from `laplacian`, which is called
+    /// only then.
     pub fn update(
         &mut self,
         laplacian: impl FnOnce() -> ArapLaplacian,
@@ -168,10 +174,19 @@ impl ImageSystem {
                 .clicks
                 .iter()
                 .zip(&self.rows)
-                .all(|((row, _), kept)| row == kept);
+                .all(|(click, kept)| click.row == *kept);
         if !same {
             *self = ImageSystem::new(&laplacian(), self.camera.base.nrows(), image, lambda, kappa)?;
             return Ok(());
+        }
+        if image
+            .clicks
+            .iter()
+            .zip(&self.weights)
+            .any(|(click, &kept)| click.weight != kept)
+        {
+            self.weights = image.clicks.iter().map(|c| c.weight).collect();
+            self.gram = gram_values(&self.rows, &self.weights, &self.gram_slots, self.gram.len());
         }
         self.camera = CameraFrame::of(image, lambda, self.camera.base.nrows())?;
         self.set_kappa(kappa)
@@ -227,6 +242,20 @@ impl ImageSystem {
     }
 }
 
+/// K = Σₖ ω_k α_k α_kᵀ on a pattern of `len` values, `slots` the slot of
+/// every α_ka α_kc in row-major order of each click's row.
+fn gram_values(rows: &[MlsRow], weights: &[f64], slots: &[usize], len: usize) -> Vec<f64> {
+    let mut values = vec![0.0; len];
+    let products = rows.iter().zip(weights).flat_map(|(row, &w)| {
+        row.iter()
+            .flat_map(move |&(_, a)| row.iter().map(move |&(_, c)| w * (a * c)))
+    });
+    for (&slot, product) in slots.iter().zip(products) {
+        values[slot] += product;
+    }
+    values
+}
+
 /// One camera in the terms of the coordinate systems.
 #[derive(Debug, Clone)]
 struct CameraFrame {
@@ -234,7 +263,7 @@ struct CameraFrame {
     frame: Matrix3<f64>,
     /// λμ₁, λμ₂: the positional weights along e₁, e₂.
     weights: [f64; 2],
-    /// λ Σₖ α_k Eᵀ Mᵀ(p_k − t) + e_pin (0, 0, d): n × 3, in the frame.
+    /// λ Σₖ ω_k α_k Eᵀ Mᵀ(p_k − t) + e_pin (0, 0, d): n × 3, in the frame.
     base: Mat<f64>,
 }
 
@@ -255,11 +284,11 @@ impl CameraFrame {
             frame.column_mut(1).neg_mut();
         }
         let mut base = Mat::zeros(n, 3);
-        for (row, target) in &image.clicks {
+        for click in &image.clicks {
             let pull = frame.transpose()
-                * (image.projection.transpose() * (target - image.translation))
-                * lambda;
-            for &(a, alpha) in row {
+                * (image.projection.transpose() * (click.target - image.translation))
+                * (lambda * click.weight);
+            for &(a, alpha) in &click.row {
                 for r in 0..2 {
                     base[(a as usize, r)] += alpha * pull[r];
                 }

@@ -231,6 +231,12 @@ impl ConvexSolver for ClarabelSolver {
     fn relax_to(&mut self, accuracy: f64) {
         self.relaxed = Some(accuracy);
     }
+
+    fn reset(&mut self) {
+        self.relaxed = None;
+        self.cache = None;
+        self.objective = None;
+    }
 }
 
 impl ClarabelSolver {
@@ -680,11 +686,11 @@ impl Program {
                     }
                 }
             }
-            // (λ/N) Σₖ ‖Mᵢ U_i α_ik + tᵢ − p_ik‖²
-            for (mls, target) in &image.clicks {
+            // (λ/N) Σₖ ω_ik ‖Mᵢ U_i α_ik + tᵢ − p_ik‖²
+            for click in &image.clicks {
                 for axis in 0..2 {
-                    let mut e = Affine::constant(image.translation[axis] - target[axis]);
-                    for &(k, alpha) in mls {
+                    let mut e = Affine::constant(image.translation[axis] - click.target[axis]);
+                    for &(k, alpha) in &click.row {
                         for r in 0..3 {
                             e = e.with(
                                 layout.u(i, k as usize, r),
@@ -692,7 +698,7 @@ impl Program {
                             );
                         }
                     }
-                    objective.add_square(share * problem.lambda, &e);
+                    objective.add_square(share * problem.lambda * click.weight, &e);
                 }
             }
             // (1/N) (vᵢ · u_{i,pin} − dᵢ)²

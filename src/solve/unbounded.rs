@@ -50,7 +50,7 @@ impl ConvexSolver for LeastSquaresSolver {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::solve::ImageTerm;
+    use crate::solve::{ClickTerm, ImageTerm};
     use crate::tet::deform::DeformationGradient;
     use crate::tet::tests::cube;
     use nalgebra::{Matrix2x3, Matrix3, Rotation3, Vector2};
@@ -74,7 +74,7 @@ mod tests {
         let (projection, view) = orthographic(&camera);
         let translation = Vector2::new(0.5, -0.25);
         let clicks = (0..mesh.vertices.len())
-            .map(|k| (vec![(k as u32, 1.0)], projection * moved[k] + translation))
+            .map(|k| ClickTerm::new(vec![(k as u32, 1.0)], projection * moved[k] + translation))
             .collect();
         let image = ImageTerm {
             projection,
@@ -114,11 +114,15 @@ mod tests {
             ),
         ];
         for (projection, view) in cameras {
-            // pull one corner away: a non-rigid target
+            // pull one corner away: a non-rigid target; the last click
+            // counts at 0.4 of λ (the weighted energy is the one minimised)
             let clicks = vec![
-                (vec![(0, 1.0)], Vector2::new(0.0, 0.0)),
-                (vec![(7, 1.0)], Vector2::new(3.0, 3.0)),
-                (vec![(3, 0.5), (5, 0.5)], Vector2::new(2.0, 1.0)),
+                ClickTerm::new(vec![(0, 1.0)], Vector2::new(0.0, 0.0)),
+                ClickTerm::new(vec![(7, 1.0)], Vector2::new(3.0, 3.0)),
+                ClickTerm {
+                    weight: 0.4,
+                    ..ClickTerm::new(vec![(3, 0.5), (5, 0.5)], Vector2::new(2.0, 1.0))
+                },
             ];
             let image = ImageTerm {
                 projection,

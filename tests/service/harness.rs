@@ -170,6 +170,16 @@ pub fn check_against_spec(method: &Method, path: &str, reply: &Reply) {
     }
 }
 
+/// Checks `instance` against the spec's schema `name` (`components/schemas`).
+pub fn check_component(name: &str, instance: &Value) {
+    check_schema(
+        &format!("#/components/schemas/{name}"),
+        instance,
+        &Method::GET,
+        name,
+    );
+}
+
 fn check_schema(pointer: &str, instance: &Value, method: &Method, path: &str) {
     let spec = spec();
     let validator = {

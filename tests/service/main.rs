@@ -163,6 +163,7 @@ async fn whole_flow_from_upload_to_a_fit_with_a_stored_prior() {
         "stiffness.json",
         "stiffness.glb",
         "cameras.json",
+        "clicks.json",
         "progress.jsonl",
         "report.json",
     ]
@@ -330,6 +331,100 @@ async fn results_are_byte_identical_to_fauna_fit() {
         let served = api.get(file["url"].as_str().unwrap()).await.body;
         let written = std::fs::read(out.join(name)).unwrap();
         assert!(served == written, "{name} differs from fauna fit's");
+    }
+    server.stop().await;
+}
+
+/// A click on the wrong side of the animal is left out of the fit and
+/// flagged in `clicks.json` (schema `Clicks`), counted in `report.json` and
+/// the progress records; with `params.robust: false` every click counts.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_wrong_click_is_flagged_in_clicks_json() {
+    let mut server = TestServer::start(|_| {}).await;
+    let api = server.api.clone();
+    let tid = api.upload_template("quad", TARGET_TETS).await["id"]
+        .as_i64()
+        .unwrap();
+    // the click of the first image farthest from the clicks' centroid,
+    // moved to its mirror image through it: far across the animal
+    let mut annotations = annotations(&[0, 1]);
+    let clicks = annotations["images"][0]["clicks"].as_array_mut().unwrap();
+    let pixel = |c: &Value| [c["x"].as_f64().unwrap(), c["y"].as_f64().unwrap()];
+    let n = clicks.len() as f64;
+    let [cx, cy] = clicks
+        .iter()
+        .map(pixel)
+        .fold([0.0, 0.0], |[sx, sy], [x, y]| [sx + x / n, sy + y / n]);
+    let far = |c: &Value| {
+        let [x, y] = pixel(c);
+        (x - cx).hypot(y - cy)
+    };
+    let wrong = (0..clicks.len())
+        .max_by(|&a, &b| far(&clicks[a]).total_cmp(&far(&clicks[b])))
+        .unwrap();
+    let [x, y] = pixel(&clicks[wrong]);
+    clicks[wrong]["x"] = json!(2.0 * cx - x);
+    clicks[wrong]["y"] = json!(2.0 * cy - y);
+    let r = api
+        .post(&format!("/v1/templates/{tid}/annotations"), &annotations)
+        .await;
+    assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
+    let set = r.json()["id"].as_i64().unwrap();
+    for robust in [true, false] {
+        let params = json!({ "steps": 3, "max_iter": 3, "robust": robust });
+        let id = api
+            .submit(&json!({
+                "template_id": tid, "annotation_set_id": set, "mode": "proposed", "params": params
+            }))
+            .await["id"]
+            .as_i64()
+            .unwrap();
+        let job = api.wait_for(id, &["succeeded", "failed"]).await;
+        assert_eq!(job["status"], "succeeded", "{job}");
+        assert_eq!(job["params"]["robust"], robust);
+        let base = format!("/v1/jobs/{id}/results");
+        let clicks = api.get(&format!("{base}/clicks.json")).await.json();
+        check_component("Clicks", &clicks);
+        let report = api.get(&format!("{base}/report.json")).await.json();
+        let flagged: Vec<Vec<u64>> = clicks["images"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|image| {
+                image["clicks"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .filter(|c| c["suspect"] == true)
+                    .map(|c| c["index"].as_u64().unwrap())
+                    .collect()
+            })
+            .collect();
+        let counts: Vec<usize> = flagged.iter().map(Vec::len).collect();
+        assert_eq!(report["suspect_clicks"], json!(counts));
+        let progress = api.get(&format!("/v1/jobs/{id}/progress")).await.json();
+        let last = progress["records"]
+            .as_array()
+            .unwrap()
+            .last()
+            .unwrap()
+            .clone();
+        assert_eq!(last["suspect_clicks"], counts.iter().sum::<usize>());
+        let weights: Vec<f64> = clicks["images"][0]["clicks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c["weight"].as_f64().unwrap())
+            .collect();
+        if robust {
+            // the wrong click, and only it, is left out and flagged
+            assert_eq!(flagged, [vec![wrong as u64], vec![]], "{clicks}");
+            for (k, &w) in weights.iter().enumerate() {
+                assert_eq!(w, if k == wrong { 0.0 } else { 1.0 }, "{weights:?}");
+            }
+        } else {
+            assert!(weights.iter().all(|&w| w == 1.0), "{weights:?}");
+        }
     }
     server.stop().await;
 }
@@ -876,6 +971,18 @@ async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
         "job with a negative eps",
         code(&api.post("/v1/jobs", &json!({ "template_id": tid, "annotation_set_id": set, "mode": "unbounded", "params": { "eps": -1.0 } })).await),
         (422, "invalid_params"),
+    );
+    let robust_yes = api
+        .post("/v1/jobs", &json!({ "template_id": tid, "annotation_set_id": set, "mode": "unbounded", "params": { "robust": "yes" } }))
+        .await;
+    assert!(
+        (400..500).contains(&robust_yes.status)
+            && robust_yes.json()["error"]["message"]
+                .as_str()
+                .unwrap()
+                .contains("robust"),
+        "params.robust must be a boolean: {}",
+        String::from_utf8_lossy(&robust_yes.body)
     );
     case(
         "job with unknown images",

@@ -31,6 +31,7 @@ pub struct ParamsInput {
     tolerance: Option<f64>,
     uniform_max: Option<f64>,
     square_pixels: Option<bool>,
+    robust: Option<bool>,
 }
 
 impl ParamsInput {
@@ -46,6 +47,7 @@ impl ParamsInput {
             tolerance: self.tolerance.unwrap_or(d.tolerance),
             uniform_max: self.uniform_max.unwrap_or(d.uniform_max),
             square_pixels: self.square_pixels.unwrap_or(d.square_pixels),
+            robust: self.robust.unwrap_or(d.robust),
         };
         let bad = |field: &str, rule: &str| {
             Err(

@@ -389,6 +389,11 @@ impl ConvexSolver for AdmmSolver {
     fn relax_to(&mut self, accuracy: f64) {
         self.relaxed = Some(accuracy);
     }
+
+    fn reset(&mut self) {
+        self.relaxed = None;
+        self.warm = None;
+    }
 }
 
 impl AdmmSolver {

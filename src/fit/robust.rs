@@ -1,0 +1,287 @@
+//! Fits that survive wrong clicks (issue 17; `clicks.json`).
+//!
+//! The positional term f_POS (eqn:func_pos) squares every click's residual,
+//! so one click on the wrong leg pulls its whole image: measured on real
+//! cats, two mis-clicks of 35 made a fit worse than no fit. With `robust`
+//! on, a fit runs in two passes over the schedule.
+//!
+//! 1. **Detection**, a short pass (the schedule in [`DETECTION_STEPS`] steps
+//!    of at most [`DETECTION_ITERATIONS`] outer iterations, solved to
+//!    [`DETECTION_TOLERANCE`]) in which every outer iteration is a step of
+//!    iteratively reweighted least squares with Tukey's biweight
+//!    ([`crate::robust`]): each image's camera is found by consensus and
+//!    refined by reweighted Levenberg–Marquardt ([`fit_robust`]), and each
+//!    click counts with its weight ω as λω in the convex problem
+//!    (`solve::ClickTerm`), which both solvers solve as before. The weights
+//!    are taken at the residuals' own scale σ̂ (from their median), but
+//!    never below a floor that shrinks along the pass from
+//!    [`SCALE_START`] to [`SCALE_END`] of the clicks' spread (graduated
+//!    non-convexity): at first, while the template is far from every pose,
+//!    all clicks pull; at the end a click that no deformation within the
+//!    bounds explains has weight 0.
+//! 2. **The fit**, Algorithm 1 as without `robust`, with the clicks the
+//!    detection found wrong left out (weight 0) and the others at weight 1,
+//!    and each camera fitted by least squares to the clicks that count. When
+//!    the detection finds nothing, this is the plain fit, to the bit.
+//!
+//! A click is found wrong when, at the end of the detection, its residual
+//! exceeds [`TUKEY`] σ̂ (σ̂ at least [`DROP_FLOOR`] of the spread) **and** a
+//! click near it on the template ([`NEIGHBOURHOOD`]) that the detection
+//! fits contradicts it: its pixel lies farther from where the fit puts that
+//! neighbour than their distance on the template allows ([`STRETCH`],
+//! [`ALLOWANCE`]). A far click without such a witness is a part that the
+//! short pass has not moved into place yet (a curled tail, a raised paw),
+//! not evidence of a wrong click, and the fit keeps it. On the Sumner cat,
+//! the residual alone left good clicks of curled poses out of clean fits
+//! (mean distance up to 12% worse; EXPERIMENTS.md).
+//!
+//! A robust fit ends with a check that at least half of every image's
+//! clicks agree on a camera of the fitted animal ([`check_agreement`]): an
+//! image where more do not is an error naming it, not a silent bad fit.
+//! (Before the fit the template is not in the photo's pose: on the Sumner
+//! sets fewer than half of the good clicks of some images agree on any
+//! rigid camera even within 30% of their spread.)
+//!
+//! Every fit, robust or not, ends with a verdict on each click
+//! ([`ClickVerdict`]): its fitted pixel, residual, weight, and whether it is
+//! suspect (a residual beyond [`TUKEY`] σ̂, σ̂ at least [`VERDICT_FLOOR`] of
+//! the spread), for the user to fix.
+
+use super::{pixel_camera, FitError, FitParams, ImageData, ImageState, Setup};
+use crate::annotations::MIN_CLICKS;
+use crate::camera::{consensus_camera, fit_robust, CameraError, CameraFitOptions, WeakPerspective};
+use crate::mesh::Vec3;
+use crate::prepare::PreparedTemplate;
+use crate::robust::{residual_scale, TUKEY};
+use crate::tet::embed::apply_row;
+use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
+
+/// The detection's schedule: this many steps, …
+const DETECTION_STEPS: usize = 3;
+/// … of at most this many outer iterations, …
+const DETECTION_ITERATIONS: usize = 3;
+/// … stopping at this relative change (so its last solves ask for a tenth
+/// of it; the fit's default is 1e-3). 3 × 3 steps at 1e-2 cost about a
+/// tenth of a fit and found the same clicks as the whole schedule.
+const DETECTION_TOLERANCE: f64 = 1e-2;
+/// The floor of the residuals' scale along the detection, from this
+/// fraction of the clicks' spread …
+const SCALE_START: f64 = 0.5;
+/// … down to this one, geometrically.
+const SCALE_END: f64 = 0.05;
+/// At the end of the detection, a residual is large beyond `TUKEY` times
+/// this fraction of the spread at least.
+const DROP_FLOOR: f64 = 0.1;
+/// Clicks within this distance on the template (a fraction of its
+/// bounding-box diagonal) witness each other.
+const NEIGHBOURHOOD: f64 = 0.15;
+/// A witness contradicts a click whose pixel is farther from where the fit
+/// puts the witness than (1 + STRETCH) times their distance on the
+/// template, …
+const STRETCH: f64 = 0.3;
+/// … plus this fraction of the spread (the clicks' noise).
+const ALLOWANCE: f64 = 0.05;
+/// In the verdict, σ̂ is at least this fraction of the spread: a click
+/// within 33% of the spread (7% × 4.685) of its fitted pixel is never
+/// suspect.
+const VERDICT_FLOOR: f64 = 0.07;
+/// Clicks are not told apart below this residual scale, pixels: a click is
+/// not more precise than about a pixel.
+const MIN_SCALE_PX: f64 = 1.0;
+/// After the fit, clicks agree with a camera within this fraction of their
+/// spread.
+const AGREEMENT: f64 = 0.1;
+/// The clicks' mean distance to their centroid in the normalised image.
+const SPREAD: f64 = std::f64::consts::SQRT_2;
+
+/// The fit's verdict on one click (`clicks.json`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ClickVerdict {
+    /// The click's index among its image's clicks, as submitted.
+    pub index: usize,
+    pub x: f64,
+    pub y: f64,
+    /// The pixel of the clicked surface point under the final camera and
+    /// deformation.
+    pub fitted_x: f64,
+    pub fitted_y: f64,
+    /// ‖(x, y) − (fitted_x, fitted_y)‖, pixels.
+    pub residual_px: f64,
+    /// ω ∈ [0, 1], the click's share of λ in the fit: 0 when it was left
+    /// out as wrong, else 1.
+    pub weight: f64,
+    pub suspect: bool,
+}
+
+/// The parameters of the detection pass.
+pub(super) fn detection_params(params: &FitParams) -> FitParams {
+    FitParams {
+        steps: params.steps.min(DETECTION_STEPS),
+        max_iter: params.max_iter.min(DETECTION_ITERATIONS),
+        tolerance: params.tolerance.max(DETECTION_TOLERANCE),
+        ..*params
+    }
+}
+
+/// The robust camera of `image` for the normalised tet vertices `vertices`,
+/// and the clicks' weights under it, `along` ∈ [0, 1] of the detection.
+pub(super) fn robust_camera(
+    image: &ImageData,
+    vertices: &[Vec3],
+    params: &FitParams,
+    along: f64,
+) -> Result<(WeakPerspective, Vec<f64>), FitError> {
+    let points: Vec<Vec3> = image.rows.iter().map(|r| apply_row(r, vertices)).collect();
+    let targets: Vec<[f64; 2]> = image.targets.iter().map(|t| [t.x, t.y]).collect();
+    let options = CameraFitOptions {
+        square_pixels: params.square_pixels,
+    };
+    let annealed = SPREAD * SCALE_START * (SCALE_END / SCALE_START).powf(along);
+    let floor = (MIN_SCALE_PX * image.frame.scale).max(annealed);
+    let fit = fit_robust(&points, &targets, &options, floor).map_err(|e| match e {
+        CameraError::NoConsensus { agreeing, clicks } => FitError::NoConsensus {
+            image: image.id.clone(),
+            agreeing,
+            clicks,
+        },
+        e => FitError::Image {
+            image: image.id.clone(),
+            message: e.to_string(),
+        },
+    })?;
+    Ok((fit.camera, fit.weights))
+}
+
+/// The weights of the fit after the detection ended in `states` (module
+/// docs): 0 for the clicks found wrong, 1 for the others. An image left with
+/// fewer than half of its clicks, or fewer than a camera needs, is an error.
+pub(super) fn kept_clicks(setup: &Setup, states: &[ImageState]) -> Result<Vec<Vec<f64>>, FitError> {
+    states
+        .iter()
+        .zip(&setup.images)
+        .map(|(state, image)| {
+            let verdicts = verdicts_with(image, state, setup.template, DROP_FLOOR);
+            let at_rest: Vec<Vec3> = image
+                .rows
+                .iter()
+                .map(|r| apply_row(r, &setup.rest))
+                .collect();
+            // where the detection puts each click, normalised image units
+            let fitted: Vec<Vector2<f64>> = image
+                .rows
+                .iter()
+                .map(|r| state.camera.project(&apply_row(r, &state.vertices)).into())
+                .collect();
+            let scale = 0.5 * (state.camera.scale[0] + state.camera.scale[1]);
+            let contradicted = |k: usize| {
+                (0..verdicts.len()).any(|j| {
+                    let d = (at_rest[j] - at_rest[k]).norm();
+                    j != k
+                        && !verdicts[j].suspect
+                        && d <= NEIGHBOURHOOD
+                        && (image.targets[k] - fitted[j]).norm()
+                            > scale * d * (1.0 + STRETCH) + ALLOWANCE * SPREAD
+                })
+            };
+            let weights: Vec<f64> = (0..verdicts.len())
+                .map(|k| {
+                    if verdicts[k].suspect && contradicted(k) {
+                        0.0
+                    } else {
+                        1.0
+                    }
+                })
+                .collect();
+            let kept = weights.iter().filter(|&&w| w > 0.0).count();
+            if 2 * kept < weights.len() || kept < MIN_CLICKS {
+                return Err(FitError::NoConsensus {
+                    image: image.id.clone(),
+                    agreeing: kept,
+                    clicks: weights.len(),
+                });
+            }
+            Ok(weights)
+        })
+        .collect()
+}
+
+/// An error naming `image` when fewer than half of its clicks agree (within
+/// [`AGREEMENT`] of their spread) on any camera of the fitted tet vertices
+/// of `state`.
+pub(super) fn check_agreement(
+    image: &ImageData,
+    state: &ImageState,
+    params: &FitParams,
+) -> Result<(), FitError> {
+    let points: Vec<Vec3> = image
+        .rows
+        .iter()
+        .map(|r| apply_row(r, &state.vertices))
+        .collect();
+    let targets: Vec<[f64; 2]> = image.targets.iter().map(|t| [t.x, t.y]).collect();
+    let options = CameraFitOptions {
+        square_pixels: params.square_pixels,
+    };
+    let consensus =
+        consensus_camera(&points, &targets, AGREEMENT, &options).map_err(|e| FitError::Image {
+            image: image.id.clone(),
+            message: e.to_string(),
+        })?;
+    let agreeing = consensus.agreeing();
+    if 2 * agreeing < points.len() {
+        return Err(FitError::NoConsensus {
+            image: image.id.clone(),
+            agreeing,
+            clicks: points.len(),
+        });
+    }
+    Ok(())
+}
+
+/// The verdict on every click of `image` in `state` (module docs).
+pub(super) fn verdicts(
+    image: &ImageData,
+    state: &ImageState,
+    template: &PreparedTemplate,
+) -> Vec<ClickVerdict> {
+    verdicts_with(image, state, template, VERDICT_FLOOR)
+}
+
+/// Each click's pixel, fitted pixel and residual under `state`, its weight
+/// there, and whether the residual exceeds [`TUKEY`] σ̂, σ̂ the residuals'
+/// scale but at least `floor` of the spread.
+fn verdicts_with(
+    image: &ImageData,
+    state: &ImageState,
+    template: &PreparedTemplate,
+    floor: f64,
+) -> Vec<ClickVerdict> {
+    let (camera, _) = pixel_camera(&state.camera, image, template, &state.vertices);
+    let norm = template.normalization;
+    let units: Vec<Vec3> = state.vertices.iter().map(|v| norm.invert(v)).collect();
+    let points: Vec<Vec3> = image.rows.iter().map(|r| apply_row(r, &units)).collect();
+    let r = camera.residual_norms(&points, &image.pixels);
+    let spread_px = SPREAD / image.frame.scale;
+    let scale = residual_scale(&r, MIN_SCALE_PX).max(floor * spread_px);
+    points
+        .iter()
+        .zip(&image.pixels)
+        .zip(&r)
+        .zip(&state.weights)
+        .enumerate()
+        .map(|(index, (((x, p), &r), &weight))| {
+            let [fitted_x, fitted_y] = camera.project(x);
+            ClickVerdict {
+                index,
+                x: p[0],
+                y: p[1],
+                fitted_x,
+                fitted_y,
+                residual_px: r,
+                weight,
+                suspect: r > TUKEY * scale,
+            }
+        })
+        .collect()
+}
