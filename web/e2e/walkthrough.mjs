@@ -2,7 +2,9 @@
 // serve` and a `fauna synth` dataset: upload the template, annotate photos
 // by clicking pairs on the template and the photo, run a job while the
 // progress view updates, check the results' overlay and 3D view, store a
-// prior and inspect it. Any console error or page error fails it.
+// prior and inspect it; then fit a set with a deliberately wrong click, see
+// it flagged, and fix it into a new set. Any console error or page error
+// fails it.
 // Used by run.mjs (the test) and screenshots.mjs (docs/screenshots/).
 
 import { chromium } from 'playwright-core';
@@ -34,27 +36,57 @@ function check(condition, message) {
   if (!condition) throw new Error(`check failed: ${message}`);
 }
 
-/** Pixels of a canvas (WebGL or 2D) that differ from its top-left pixel, counted in the page. */
-const SAMPLE_CANVAS = (canvas) => {
+/**
+ * Pixels of a canvas (WebGL or 2D) that differ from its top-left pixel, and
+ * the red, green and blue ones, counted in the page; with `around` (`{x, y,
+ * r}`, CSS pixels of the canvas), only those in that square.
+ */
+const SAMPLE_CANVAS = (canvas, around) => {
   const copy = document.createElement('canvas');
   copy.width = canvas.width;
   copy.height = canvas.height;
   const ctx = copy.getContext('2d');
   ctx.drawImage(canvas, 0, 0);
-  const data = ctx.getImageData(0, 0, copy.width, copy.height).data;
+  const ratio = canvas.width / canvas.clientWidth;
+  const [x0, y0, side] = around
+    ? [Math.round((around.x - around.r) * ratio), Math.round((around.y - around.r) * ratio), Math.round(2 * around.r * ratio)]
+    : [0, 0, null];
+  const data = ctx.getImageData(x0, y0, side ?? copy.width, side ?? copy.height).data;
   let differ = 0;
   let red = 0;
   let green = 0;
+  let blue = 0;
   for (let i = 0; i < data.length; i += 4) {
     if (Math.abs(data[i] - data[0]) + Math.abs(data[i + 1] - data[1]) + Math.abs(data[i + 2] - data[2]) > 30) differ++;
     if (data[i] > 200 && data[i + 1] < 90 && data[i + 2] < 90) red++;
     if (data[i] < 80 && data[i + 1] > 100 && data[i + 1] < 150 && data[i + 2] < 80) green++;
+    if (data[i] < 80 && data[i + 1] > 100 && data[i + 1] < 170 && data[i + 2] > 180) blue++;
   }
-  return { differ, red, green, total: data.length / 4 };
+  return { differ, red, green, blue, total: data.length / 4 };
 };
 
 async function canvasStats(page, selector) {
   return page.locator(selector).first().evaluate(SAMPLE_CANVAS);
+}
+
+/**
+ * Where image pixels `points` show on the photo view of `window[hook]`
+ * (its canvas's CSS pixels), with the red pixels within 16 of each.
+ */
+async function redAround(page, hook, points) {
+  const view = await page.evaluateHandle((name) => window[name].photoView, hook);
+  const at = await view.evaluate((v, pts) => pts.map((p) => v.toCanvas(p.x, p.y)), points);
+  const canvas = await view.evaluateHandle((v) => v.canvas);
+  return Promise.all(at.map(async (p) => ({ ...p, red: (await canvas.evaluate(SAMPLE_CANVAS, { ...p, r: 16 })).red })));
+}
+
+/** Presses "Start job": the body the page sent and the job the server queued. */
+async function startJob(page) {
+  const [response] = await Promise.all([
+    page.waitForResponse((r) => r.request().method() === 'POST' && new URL(r.url()).pathname === '/v1/jobs'),
+    page.click('#start-job'),
+  ]);
+  return { sent: response.request().postDataJSON(), job: await response.json() };
 }
 
 /**
@@ -113,6 +145,99 @@ async function orbitHalfTurn(page) {
   await page.mouse.up();
 }
 
+/** What Results and Annotate say about `n` suspect clicks. */
+const suspectCount = (n) => `${n} suspect click${n === 1 ? '' : 's'}`;
+
+/**
+ * Robust clicks, fixed in the UI. A copy of `annotations` with one wrong
+ * click: of the first image's clicks, the one farthest from their centre,
+ * its pixel mirrored through that centre (hundreds of pixels off). A short
+ * robust job on it; the click ringed as suspect in Results; "Fix suspect
+ * clicks" opens the set in Annotate with it marked; deleting it and saving
+ * makes a new set with one click fewer, the old one unchanged.
+ */
+async function fixWrongClick(page, { url, api, templateId, annotations, photos, log }) {
+  const wrong = structuredClone(annotations);
+  const image = wrong.images[0];
+  const centre = ['x', 'y'].map((a) => image.clicks.reduce((sum, c) => sum + c[a], 0) / image.clicks.length);
+  const offCentre = image.clicks.map((c) => Math.hypot(c.x - centre[0], c.y - centre[1]));
+  const k = offCentre.indexOf(Math.max(...offCentre));
+  const clamp = (v, hi) => Math.min(Math.max(v, 0), hi);
+  const moved = { x: clamp(2 * centre[0] - image.clicks[k].x, image.width), y: clamp(2 * centre[1] - image.clicks[k].y, image.height) };
+  const distance = Math.hypot(moved.x - image.clicks[k].x, moved.y - image.clicks[k].y);
+  check(distance > 200, `the wrong click is far off (${distance.toFixed(0)} px)`);
+  Object.assign(image.clicks[k], moved);
+  const set = await api(`/v1/templates/${templateId}/annotations?name=e2e-wrong`, { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify(wrong) });
+  for (const [i, photo] of photos.entries()) {
+    await api(`/v1/templates/${templateId}/annotations/${set.id}/photos/${wrong.images[i].id}`, { method: 'POST', headers: { 'Content-Type': photo.mimeType }, body: photo.buffer });
+  }
+  const before = await api(`/v1/templates/${templateId}/annotations/${set.id}`);
+
+  log(`robust: click ${k + 1} of ${image.id} moved ${distance.toFixed(0)} px, a short job`);
+  await page.goto(`${url}/#/jobs?template=${templateId}&set=${set.id}`);
+  await page.waitForFunction((id) => document.querySelector('#job-set')?.value === id, String(set.id));
+  check(await page.isChecked('#param-robust'), 'robust clicks are on by default');
+  await page.fill('#param-steps', '2');
+  await page.fill('#param-max_iter', '2');
+  const { job } = await startJob(page);
+  await page.waitForSelector('#job-detail[data-status="succeeded"]', { timeout: 60000 });
+  const verdicts = (await api(`/v1/jobs/${job.id}/results/clicks.json`)).images[0].clicks;
+  const suspects = verdicts.filter((v) => v.suspect);
+  const residuals = verdicts.map((v) => v.residual_px);
+  check(verdicts[k].index === k && verdicts[k].suspect, `clicks.json flags the wrong click (${JSON.stringify(verdicts[k])})`);
+  check(residuals[k] === Math.max(...residuals), `the wrong click is the farthest off (${residuals[k].toFixed(1)} px)`);
+  log(`robust: the wrong click is ${residuals[k].toFixed(0)} px off; ${suspects.length - 1} other suspects in ${image.id} (${suspects.filter((v) => v.index !== k).map((v) => `${v.index + 1}: ${v.residual_px.toFixed(0)} px`).join(', ')})`);
+
+  log('robust: the suspect ring in Results');
+  await page.click('#job-results');
+  await page.waitForSelector(`#results-viewer[data-ready="${image.id}"]`);
+  check((await page.textContent('#result-suspects')) === suspectCount(suspects.length), `Results counts ${suspectCount(suspects.length)}`);
+  const rings = await redAround(page, 'faunaResults', verdicts);
+  check(rings[k].red > 50, `the wrong click is ringed in red (${rings[k].red} red pixels)`);
+  // A trusted click far from every suspect one shows no red.
+  const far = (i) => suspects.every((v) => Math.hypot(rings[i].x - rings[v.index].x, rings[i].y - rings[v.index].y) > 45);
+  const good = verdicts.findIndex((v, i) => !v.suspect && far(i));
+  check(good >= 0 && rings[good].red === 0, `a trusted click has no red ring (${JSON.stringify(rings[good])})`);
+
+  log('robust: fix it in Annotate and save a new set');
+  await page.click('#fix-suspects');
+  await page.waitForSelector(`#annotate-photo[data-photo="${image.id}"]`);
+  check((await page.inputValue('#open-set')) === String(set.id), 'Annotate opened the job\'s set');
+  check((await page.locator('#photo-tabs button').count()) === wrong.images.length, 'with all its photos');
+  const rows = page.locator('#pair-list tbody tr');
+  check((await rows.count()) === image.clicks.length, `with all ${image.clicks.length} clicks of ${image.id}`);
+  check((await page.locator('#pair-list .suspect').count()) === suspects.length, 'the pair table marks every suspect click');
+  const cell = await rows.nth(k).locator('.suspect').textContent();
+  check(cell === `suspect, ${Math.round(residuals[k])} px`, `the wrong click's row says so (${cell})`);
+  check((await redAround(page, 'faunaAnnotate', [moved]))[0].red > 50, 'the wrong click is ringed in red on the photo');
+  await rows.nth(k).locator('button').click();
+  check((await rows.count()) === image.clicks.length - 1, 'the wrong click is deleted');
+  await page.click('#save-set');
+  await page.waitForSelector('#saved-set');
+  const fixedId = Number(await page.getAttribute('#saved-set', 'data-set'));
+  check(fixedId !== set.id, 'saving made a new set');
+
+  const fixed = await api(`/v1/templates/${templateId}/annotations/${fixedId}`);
+  const kept = before.annotations.images.map((im, i) => (i ? im.clicks : im.clicks.filter((_, j) => j !== k)));
+  check(fixed.annotations.images.every((im, i) => im.clicks.length === kept[i].length), 'the new set has one click fewer in that image only');
+  const same = fixed.annotations.images.every((im, i) => im.clicks.every((c, j) => Math.abs(c.x - kept[i][j].x) < 1e-9 && Math.abs(c.y - kept[i][j].y) < 1e-9));
+  check(same, 'the other clicks keep their pixels');
+  // The set's vertex clicks came back as the corner of a face holding that vertex.
+  const corners = await page.evaluate((images) => {
+    const { indices } = window.faunaAnnotate.viewer.layers.get('template').mesh;
+    return images.flatMap((im) => im.clicks.map((c) => c.bary.filter((b) => b === 1).length === 1 && indices[3 * c.face + c.bary.indexOf(1)]));
+  }, fixed.annotations.images);
+  check(corners.every((v, i) => v === kept.flat()[i].vertex), 'vertex clicks were kept as the corner of a face');
+  check(JSON.stringify([...fixed.photos].sort()) === JSON.stringify(wrong.images.map((im) => im.id).sort()), 'the new set has the photos');
+  const after = await api(`/v1/templates/${templateId}/annotations/${set.id}`);
+  check(JSON.stringify(after) === JSON.stringify(before), 'the old set is unchanged');
+
+  // "Open saved set" loads the new one (face + barycentric clicks), with no suspects marked.
+  await page.selectOption('#open-set', String(fixedId));
+  await page.waitForSelector(`#editing-set:has-text("set #${fixedId}")`);
+  check((await rows.count()) === kept[0].length && !(await page.locator('#pair-list .suspect').count()), 'the new set opens without suspect marks');
+}
+
 /**
  * Runs the flow, typing `token` into the page's token field when the server
  * needs one; `shot(page, name)` is called on each view (for screenshots).
@@ -142,6 +267,12 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     page.setDefaultTimeout(30000);
     const annotations = JSON.parse(readFileSync(join(synthDir, 'annotations.json'), 'utf8'));
     const images = annotations.images;
+    /** A JSON answer of the API, called from here with the token. */
+    const api = async (path, init = {}) => {
+      const response = await fetch(`${url}${path}`, { ...init, headers: { ...init.headers, ...(token ? { Authorization: `Bearer ${token}` } : {}) } });
+      if (!response.ok) throw new Error(`${init.method || 'GET'} ${path}: ${response.status} ${await response.text()}`);
+      return response.json();
+    };
 
     log('templates: upload the synthetic template');
     if (token) {
@@ -164,7 +295,8 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     log('annotate: photos and click pairs');
     await page.goto(`${url}/#/annotate?template=${templateId}`);
     await page.waitForSelector(`#annotate-viewer[data-ready="${templateId}"]`);
-    await page.setInputFiles('#photo-file', await renderPhotos(page, synthDir, images));
+    const photos = await renderPhotos(page, synthDir, images);
+    await page.setInputFiles('#photo-file', photos);
     await page.waitForFunction((n) => window.faunaAnnotate?.photos().length === n, images.length);
     await page.keyboard.press('n'); // the first photo (from the last one added)
     for (const image of images) {
@@ -229,7 +361,10 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     await page.selectOption('#job-mode', 'proposed');
     await page.fill('#param-steps', '3');
     await page.fill('#param-max_iter', '3');
-    await page.click('#start-job');
+    check(await page.isChecked('#param-robust'), 'robust clicks are on by default');
+    const { sent, job } = await startJob(page);
+    check(sent.params.robust === true, `the form sent params.robust (${JSON.stringify(sent.params)})`);
+    check((await api(`/v1/jobs/${job.id}`)).params.robust === true, 'the job is robust');
     await page.waitForSelector('#job-detail[data-status="succeeded"]', { timeout: 60000 });
     check((await page.locator('#job-detail tbody tr').count()) === 3, 'one progress row per η step');
     check((await page.getAttribute('#job-progress', 'value')) === '3', 'the progress bar is full');
@@ -242,7 +377,9 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     await page.waitForSelector(`#results-viewer[data-ready="${images[0].id}"]`);
     check((await canvasStats(page, '#results-viewer canvas')).differ > 1000, 'the fitted mesh renders');
     const overlay = await canvasStats(page, '#results-photo canvas');
-    check(overlay.green > 20 && overlay.red > 20, `the photo shows clicks and reprojected keypoints (${JSON.stringify(overlay)})`);
+    check(overlay.green > 20 && overlay.blue > 20, `the photo shows clicks and their fitted points (${JSON.stringify(overlay)})`);
+    const flagged = (await api(`/v1/jobs/${job.id}/results/clicks.json`)).images[0].clicks.filter((v) => v.suspect).length;
+    check((await page.textContent('#result-suspects')) === suspectCount(flagged), `Results counts the ${suspectCount(flagged)} of clicks.json`);
     await page.check('#toggle-tets');
     await page.check('#toggle-ghost');
     check((await canvasStats(page, '#results-viewer canvas')).differ > 1000, 'the mesh with tets and ghost renders');
@@ -260,6 +397,8 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     check((await page.locator('#prior-list tbody tr').count()) === 1, 'the prior is listed');
     check((await canvasStats(page, '#prior-viewer canvas')).differ > 1000, 'the prior renders on the template');
     await shot(page, 'priors');
+
+    await fixWrongClick(page, { url, api, templateId, annotations, photos, log });
   } catch (e) {
     // A picture of the page as it failed, when asked for.
     if (process.env.FAUNA_E2E_FAILURE_SCREENSHOT) await page.screenshot({ path: process.env.FAUNA_E2E_FAILURE_SCREENSHOT });

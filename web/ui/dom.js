@@ -35,6 +35,12 @@ export const fmt = (x, digits = 3) =>
   typeof x !== 'number' ? String(x) : Math.abs(x) >= 1e4 || (x !== 0 && Math.abs(x) < 1e-3)
     ? x.toExponential(digits - 1) : Number(x.toPrecision(digits)).toString();
 
+/** `plural(3, 'suspect click')`: "3 suspect clicks". */
+export const plural = (n, noun) => `${n} ${noun}${n === 1 ? '' : 's'}`;
+
+/** An annotation set in a list: "#3 cat (2 images, 20 clicks)". */
+export const setLabel = (s) => `#${s.id} ${s.name ?? ''} (${s.images} images, ${s.clicks} clicks)`;
+
 /** The query parameters of the page's hash (`#/view?a=1`). */
 export function hashParams() {
   const query = location.hash.split('?')[1] || '';

@@ -1,14 +1,16 @@
 // Annotate: photos on one side (zoom/pan), the template in 3D on the other;
 // click a template point (ray–triangle picking → face + barycentric) and the
-// matching photo pixel, in either order, to make a numbered pair. Saving
-// posts annotations.json to the template, then the photos into the new set.
+// matching photo pixel, in either order, to make a numbered pair. A saved
+// set can be opened for editing (`?set=`), with the suspect clicks of a job
+// on it ringed (`&job=`). Saving posts annotations.json to the template as
+// a new set, then the photos into it.
 
 import { ApiError, all, get, getBytes, request } from './api.js';
-import { guard, h, hashParams, options, toast } from './dom.js';
+import { guard, h, hashParams, options, plural, setLabel, toast } from './dom.js';
 import { parseGlb } from './glb.js';
 import { PhotoView } from './photo.js';
 import { kmeans, regionColors, regionNames } from './regions.js';
-import { Viewer } from './viewer.js';
+import { Viewer, clickPoint } from './viewer.js';
 
 /** The server's minimum (annotations::MIN_CLICKS): the camera has up to 8 unknowns. */
 const MIN_PAIRS = 6;
@@ -16,8 +18,21 @@ const REGIONS = 8;
 
 const imageId = (fileName) => fileName.replace(/\.[^.]+$/, '').replace(/[^A-Za-z0-9._-]+/g, '-') || 'photo';
 
+/** A photo file or blob as a decoded image; the caller revokes its object URL. */
+async function decode(blob) {
+  const image = new Image();
+  image.src = URL.createObjectURL(blob);
+  await image.decode();
+  return image;
+}
+
+/** Whether a pair is a click the fit flagged (`suspect`: its residual in pixels). */
+const isSuspect = (pair) => typeof pair.suspect === 'number';
+
 export async function mount(root) {
   const templateSelect = h('select', { id: 'annotate-template' });
+  const setSelect = h('select', { id: 'open-set' });
+  const editing = h('div', { class: 'caption', id: 'editing-set' });
   const fileInput = h('input', { type: 'file', accept: 'image/png,image/jpeg,image/webp', multiple: true, id: 'photo-file' });
   const drop = h('div', { class: 'drop', id: 'photo-drop' }, 'Drop photos here or ', fileInput);
   const tabs = h('div', { class: 'tabs', id: 'photo-tabs' });
@@ -34,7 +49,7 @@ export async function mount(root) {
   root.append(h('div', { class: 'columns' },
     h('div', { class: 'side' },
       h('h2', {}, 'Annotate'),
-      h('div', { class: 'panel' }, h('label', {}, 'Template', templateSelect), drop, tabs, counter, hint),
+      h('div', { class: 'panel' }, h('label', {}, 'Template', templateSelect), h('label', {}, 'Set', setSelect), editing, drop, tabs, counter, hint),
       h('table', { class: 'pairs', id: 'pair-list' }, h('thead', {}, h('tr', {}, h('th', {}, '#'), h('th', {}, 'template'), h('th', {}, 'pixel'), h('th', {}, 'region'), h('th', {}))), pairRows),
       h('p', { class: 'caption' },
         h('span', { class: 'kbd' }, 'n'), '/', h('span', { class: 'kbd' }, 'p'), ' next/previous photo, ',
@@ -55,6 +70,8 @@ export async function mount(root) {
   let current = -1;
   let selected = null;
   const undo = [];
+  /** The id of the saved set the photos and pairs were opened from. */
+  let openSet = null;
 
   const photo = () => photos[current];
   const complete = (p) => p.target && p.pixel;
@@ -67,13 +84,18 @@ export async function mount(root) {
 
   function render() {
     const p = photo();
-    tabs.replaceChildren(...photos.map((q, i) => h('button', {
-      class: i === current ? 'active' : '', title: q.error || '', onclick: () => select(i),
-    }, `${q.id} (${q.pairs.filter(complete).length})`, q.error ? ' ⚠' : '')));
+    tabs.replaceChildren(...photos.map((q, i) => {
+      const suspects = q.pairs.filter(isSuspect).length;
+      return h('button', {
+        class: i === current ? 'active' : '', title: q.error || '', onclick: () => select(i),
+      }, `${q.id} (${q.pairs.filter(complete).length})`, suspects ? `, ${suspects} suspect` : '', q.error ? ' ⚠' : '');
+    }));
     const pairs = p ? p.pairs : [];
     const done = pairs.filter(complete).length;
     counter.className = done < MIN_PAIRS ? 'warn' : 'ok';
     counter.textContent = p ? `${done} pairs${done < MIN_PAIRS ? ` — at least ${MIN_PAIRS} are needed` : ''}` : 'Add a photo to start.';
+    const suspects = pairs.filter(isSuspect).length;
+    if (suspects) counter.append(h('div', { class: 'warn', id: 'suspect-count' }, `${plural(suspects, 'suspect click')} (red rings): move or delete them`));
     if (p?.error) counter.append(h('div', { class: 'error' }, p.error));
     if (regions && p) {
       const clicked = new Set(pairs.filter((q) => q.target).map((q) => regionOf(q.target)));
@@ -87,12 +109,14 @@ export async function mount(root) {
     },
     h('td', {}, String(i + 1)),
     h('td', {}, q.target ? `face ${q.target.face}` : '—'),
-    h('td', {}, q.pixel ? `${q.pixel.x.toFixed(1)}, ${q.pixel.y.toFixed(1)}` : '—'),
+    h('td', {}, q.pixel ? `${q.pixel.x.toFixed(1)}, ${q.pixel.y.toFixed(1)}` : '—',
+      isSuspect(q) ? h('div', { class: 'suspect' }, `suspect, ${Math.round(q.suspect)} px`) : null),
     h('td', {}, q.target ? regions.names[regionOf(q.target)] : ''),
     h('td', {}, h('button', { title: 'delete', onclick: (e) => { e.stopPropagation(); deletePair(i); } }, '×')),
     q.error ? h('td', { class: 'err' }, q.error) : null)));
-    viewer.setMarkers(pairs.flatMap((q, i) => (q.target ? [{ point: q.target.point, label: i + 1, color: color(q, i), ring: i === selected }] : [])));
-    photoView.setMarkers(pairs.flatMap((q, i) => (q.pixel ? [{ ...q.pixel, label: i + 1, color: color(q, i), ring: i === selected, draggable: true, pair: i }] : [])));
+    const marker = (q, i) => ({ label: i + 1, color: color(q, i), ring: i === selected, suspect: q.suspect });
+    viewer.setMarkers(pairs.flatMap((q, i) => (q.target ? [{ ...marker(q, i), point: q.target.point }] : [])));
+    photoView.setMarkers(pairs.flatMap((q, i) => (q.pixel ? [{ ...marker(q, i), ...q.pixel, draggable: true, pair: i }] : [])));
   }
 
   function select(i) {
@@ -114,7 +138,8 @@ export async function mount(root) {
     snapshot();
     const pairs = photo().pairs;
     const open = pairs.findIndex((q) => !q[key]);
-    if (selected !== null) pairs[selected][key] = value;
+    // A moved click is no longer the one the fit judged.
+    if (selected !== null) Object.assign(pairs[selected], { [key]: value, suspect: null });
     else if (open >= 0) pairs[open][key] = value;
     else pairs.push({ target: null, pixel: null, [key]: value });
     for (const q of pairs) q.error = null;
@@ -141,6 +166,7 @@ export async function mount(root) {
     const pair = p.pairs[marker.pair];
     pair.pixel = { x: Math.min(Math.max(pixel.x, 0), p.width), y: Math.min(Math.max(pixel.y, 0), p.height) };
     pair.error = null;
+    pair.suspect = null;
     render();
   };
 
@@ -148,9 +174,7 @@ export async function mount(root) {
     for (const file of files) {
       let id = imageId(file.name);
       while (photos.some((p) => p.id === id)) id += '-2';
-      const image = new Image();
-      image.src = URL.createObjectURL(file);
-      await image.decode();
+      const image = await decode(file);
       photos.push({ id, file, image, width: image.naturalWidth, height: image.naturalHeight, pairs: [], error: null });
     }
     select(photos.length - 1);
@@ -217,15 +241,62 @@ export async function mount(root) {
       }
       throw e;
     }
-    for (const p of photos) {
+    for (const p of photos.filter((q) => q.file)) {
       await request('POST', `/v1/templates/${template.id}/annotations/${set.id}/photos/${encodeURIComponent(p.id)}`, { body: p.file, type: p.file.type });
     }
+    await listSets();
     render();
     saved.replaceChildren(h('p', { class: 'ok', id: 'saved-set', dataset: { set: String(set.id) } },
       `Saved set #${set.id}: ${set.images} images, ${set.clicks} clicks. `,
       h('a', { href: `#/jobs?template=${template.id}&set=${set.id}` }, 'Start a job')));
   }
   saveButton.addEventListener('click', () => guard(save));
+
+  async function listSets() {
+    const sets = await all(`/v1/templates/${template.id}/annotations`);
+    options(setSelect, [['', 'Open saved set…'], ...sets.map((s) => [s.id, setLabel(s)])], openSet ?? '');
+  }
+  setSelect.addEventListener('change', () => guard(() => setSelect.value && loadSet(setSelect.value)));
+
+  /** The annotator's target for a click of annotations.json: a `vertex` becomes a face with barycentric 1 at that corner. */
+  function target(click) {
+    let { face, bary } = click;
+    if (click.vertex !== undefined) {
+      const at = mesh.indices.indexOf(click.vertex);
+      if (at < 0) throw new Error(`vertex ${click.vertex} is on no face of the template`);
+      face = Math.floor(at / 3);
+      bary = [0, 1, 2].map((k) => (k === at % 3 ? 1 : 0));
+    }
+    return { face, bary, point: clickPoint(mesh, { face, bary }) };
+  }
+
+  /** Opens saved set `id` of the template for editing; with `jobId`, marks that job's suspect clicks. */
+  async function loadSet(id, jobId) {
+    const base = `/v1/templates/${template.id}/annotations/${id}`;
+    const [set, verdicts] = await Promise.all([get(base), jobId ? get(`/v1/jobs/${jobId}/results/clicks.json`) : null]);
+    const loaded = await Promise.all(set.annotations.images.map(async (image) => {
+      const file = set.photos.includes(image.id) ? await (await request('GET', `${base}/photos/${encodeURIComponent(image.id)}`)).blob() : null;
+      const picture = file && (await decode(file));
+      const fit = verdicts?.images.find((im) => im.id === image.id)?.clicks ?? [];
+      return {
+        id: image.id, file, image: picture, error: null,
+        width: image.width ?? picture?.naturalWidth ?? 1000, height: image.height ?? picture?.naturalHeight ?? 1000,
+        pairs: image.clicks.map((c, k) => {
+          const verdict = fit.find((v) => v.index === k);
+          return { target: target(c), pixel: { x: c.x, y: c.y }, suspect: verdict?.suspect ? verdict.residual_px : null };
+        }),
+      };
+    }));
+    for (const p of photos) if (p.image) URL.revokeObjectURL(p.image.src);
+    photos.splice(0, photos.length, ...loaded);
+    undo.length = 0;
+    openSet = set.id;
+    setSelect.value = String(set.id);
+    editing.textContent = `Editing a copy of set #${set.id}: saving makes a new set and leaves #${set.id} as it is.`;
+    setName.value = `${set.name ?? `set ${set.id}`}, edited`;
+    saved.replaceChildren();
+    select(Math.max(0, photos.findIndex((p) => p.pairs.some(isSuspect))));
+  }
 
   async function loadTemplate(id) {
     template = await get(`/v1/templates/${id}`);
@@ -236,16 +307,22 @@ export async function mount(root) {
     viewer.frame('template');
     for (const p of photos) p.pairs = [];
     undo.length = 0;
+    openSet = null;
+    editing.textContent = '';
+    await listSets();
     templatePane.dataset.ready = String(id);
     render();
   }
   templateSelect.addEventListener('change', () => guard(() => loadTemplate(templateSelect.value)));
 
+  const params = hashParams();
   const templates = await all('/v1/templates');
-  const chosen = hashParams().template || templates[templates.length - 1]?.id;
+  const chosen = params.template || templates[templates.length - 1]?.id;
   options(templateSelect, templates.map((t) => [t.id, `#${t.id} ${t.name}`]), chosen);
-  if (chosen) await loadTemplate(chosen);
-  else render();
+  if (chosen) {
+    await loadTemplate(chosen);
+    if (params.set) await loadSet(params.set, params.job);
+  } else render();
 
   // The e2e test and the screenshot script place clicks through these.
   window.faunaAnnotate = { viewer, photoView, photos: () => photos };
@@ -253,7 +330,7 @@ export async function mount(root) {
     document.removeEventListener('keydown', onKey);
     viewer.dispose();
     photoView.dispose();
-    for (const p of photos) URL.revokeObjectURL(p.image.src);
+    for (const p of photos) if (p.image) URL.revokeObjectURL(p.image.src);
     delete window.faunaAnnotate;
   };
 }

@@ -1,10 +1,10 @@
 // Jobs: start a fit (mode, solver, prior, the main parameters with their
-// defaults), watch it live over SSE (η step, iterations, energy terms and max
-// distortion per step), cancel it.
+// defaults, robust clicks), watch it live over SSE (η step, iterations,
+// energy terms, max distortion and suspect clicks per step), cancel it.
 
 import { all, followEvents, get, post } from './api.js';
 import { lineChart } from './chart.js';
-import { fmt, guard, h, hashParams, options, toast } from './dom.js';
+import { fmt, guard, h, hashParams, options, setLabel, toast } from './dom.js';
 
 /** The fit parameters of openapi.yaml's ParamsInput, with `fauna fit`'s defaults. */
 const PARAMS = [
@@ -14,7 +14,7 @@ const PARAMS = [
 ];
 const FINAL = ['succeeded', 'failed', 'cancelled'];
 
-/** A number of a progress record, or a dash when the mode has none (η, bound of unbounded fits). */
+/** A number of a progress record, or a dash when it has none (η, bound of unbounded fits; suspect clicks of older jobs). */
 const optional = (x) => (x === undefined || x === null ? '—' : fmt(x));
 
 export async function mount(root) {
@@ -28,6 +28,7 @@ export async function mount(root) {
   const prior = h('select', { id: 'job-prior' });
   const inputs = Object.fromEntries(PARAMS.map(([name, value]) => [name, h('input', { id: `param-${name}`, type: 'number', step: 'any', value: String(value), style: 'width:80px' })]));
   const squarePixels = h('input', { type: 'checkbox', id: 'param-square_pixels' });
+  const robust = h('input', { type: 'checkbox', id: 'param-robust', checked: true });
   const startButton = h('button', { class: 'primary', id: 'start-job' }, 'Start job');
   const jobRows = h('tbody');
   const detail = h('div', { id: 'job-detail' }, h('p', { class: 'muted' }, 'Select a job.'));
@@ -40,6 +41,8 @@ export async function mount(root) {
         h('h3', {}, 'Parameters'),
         ...PARAMS.map(([name, , label]) => h('label', { title: name }, label, inputs[name])),
         h('label', {}, squarePixels, 'square pixels'),
+        h('label', {}, robust, 'Robust clicks'),
+        h('div', { class: 'caption' }, 'Finds clicks that disagree with the rest, leaves them out of the fit and flags them for you to fix.'),
         h('p', {}, startButton)),
       h('table', { id: 'job-list' }, jobRows)),
     detail));
@@ -48,7 +51,7 @@ export async function mount(root) {
     const tid = templateSelect.value;
     if (!tid) return;
     const sets = await all(`/v1/templates/${tid}/annotations`);
-    options(setSelect, sets.map((s) => [s.id, `#${s.id} ${s.name ?? ''} (${s.images} images, ${s.clicks} clicks)`]), params.set || sets[sets.length - 1]?.id);
+    options(setSelect, sets.map((s) => [s.id, setLabel(s)]), params.set || sets[sets.length - 1]?.id);
     const priors = (await all('/v1/priors')).filter((p) => String(p.template_id) === tid);
     options(prior, [['', '—'], ...priors.map((p) => [p.id, `${p.species}/${p.name}`])], '');
   }
@@ -58,13 +61,13 @@ export async function mount(root) {
     const body = { template_id: Number(templateSelect.value), annotation_set_id: Number(setSelect.value), mode: mode.value };
     if (solver.value) body.solver = solver.value;
     if (mode.value === 'prior') body.prior_id = Number(prior.value);
-    const changed = {};
+    // The numbers that differ from the defaults, and always `robust`.
+    body.params = { robust: robust.checked };
     for (const [name, value] of PARAMS) {
       const v = Number(inputs[name].value);
-      if (v !== value) changed[name] = v;
+      if (v !== value) body.params[name] = v;
     }
-    if (squarePixels.checked) changed.square_pixels = true;
-    if (Object.keys(changed).length) body.params = changed;
+    if (squarePixels.checked) body.params.square_pixels = true;
     const job = await post('/v1/jobs', body);
     toast(`Queued job ${job.id}`);
     location.hash = `#/jobs?job=${job.id}`;
@@ -98,10 +101,10 @@ export async function mount(root) {
     const error = h('div', { class: 'error' });
     detail.replaceChildren(h('div', { class: 'panel' },
       h('h2', {}, `Job #${id} `, status),
-      h('div', { class: 'caption' }, `template #${job.template_id}, set #${job.annotation_set_id}, mode ${job.mode}, solver ${job.solver}${job.prior_id ? `, prior #${job.prior_id}` : ''}`),
+      h('div', { class: 'caption' }, `template #${job.template_id}, set #${job.annotation_set_id}, mode ${job.mode}, solver ${job.solver}${job.prior_id ? `, prior #${job.prior_id}` : ''}, ${job.params.robust ? 'robust clicks' : 'every click trusted'}`),
       bar, step, error, h('p', {}, cancel, ' ', results)),
     h('div', { class: 'charts' }, energy, distortion),
-    h('table', {}, h('thead', {}, h('tr', {}, ...['step', 'η', 'iterations', 'stop', 'energy', 'reproj. px', 'max distortion', 'bound', 'flipped', 's̄'].map((t) => h('th', {}, t)))), table));
+    h('table', {}, h('thead', {}, h('tr', {}, ...['step', 'η', 'iterations', 'stop', 'energy', 'reproj. px', 'max distortion', 'bound', 'flipped', 'suspect', 's̄'].map((t) => h('th', {}, t)))), table));
 
     function update() {
       status.textContent = job.status;
@@ -121,7 +124,7 @@ export async function mount(root) {
         series('position', '#43a047', (r) => r.energy.position), series('stiffness', '#e53935', (r) => r.energy.stiffness),
       ], { log: true });
       lineChart(distortion, 'max distortion', [series('max', '#8e24aa', (r) => r.max_distortion), ...(records.some((r) => r.bound) ? [series('bound', '#999', (r) => r.bound ?? NaN)] : [])]);
-      table.replaceChildren(...records.map((r) => h('tr', {}, ...[r.step, optional(r.eta), r.iterations, r.stop_reason, fmt(r.energy.total), fmt(r.reprojection_rmse_px), fmt(r.max_distortion), optional(r.bound), r.flipped_tets, fmt(r.stiffness.mean)].map((v) => h('td', {}, String(v))))));
+      table.replaceChildren(...records.map((r) => h('tr', {}, ...[r.step, optional(r.eta), r.iterations, r.stop_reason, fmt(r.energy.total), fmt(r.reprojection_rmse_px), fmt(r.max_distortion), optional(r.bound), r.flipped_tets, optional(r.suspect_clicks), fmt(r.stiffness.mean)].map((v) => h('td', {}, String(v))))));
     }
     update();
     followEvents(id, (name, data) => {

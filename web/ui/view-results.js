@@ -1,15 +1,16 @@
 // Results of a succeeded job, per image: the deformed mesh coloured by
 // stiffness (legend), toggles for the tets and the template ghost, the
-// stiffness on the template at rest, and the photo with the clicked pixels
-// and the fitted mesh's reprojected keypoints (cameras.json); downloads and
-// "store as prior".
+// stiffness on the template at rest, and the photo with the clicked pixels,
+// their fitted points (clicks.json; older jobs: the fitted mesh's keypoints
+// reprojected with cameras.json) and the suspect clicks ringed; "fix suspect
+// clicks" (in Annotate), downloads and "store as prior".
 
 import { all, download, get, getBytes, post, request } from './api.js';
-import { fmt, guard, h, hashParams, options, toast } from './dom.js';
+import { fmt, guard, h, hashParams, options, plural, toast } from './dom.js';
 import { parseGlb } from './glb.js';
 import { heatLegend } from './heat.js';
 import { PhotoView } from './photo.js';
-import { Viewer, tetEdges } from './viewer.js';
+import { Viewer, clickPoint, tetEdges } from './viewer.js';
 
 /** A weak-perspective camera of cameras.json applied to a point. */
 function project(camera, p) {
@@ -18,15 +19,6 @@ function project(camera, p) {
     x: camera.scale[0] * (r0[0] * p[0] + r0[1] * p[1] + r0[2] * p[2]) + camera.translation[0],
     y: camera.scale[1] * (r1[0] * p[0] + r1[1] * p[1] + r1[2] * p[2]) + camera.translation[1],
   };
-}
-
-/** The surface point a click names on `mesh` (positions of the fitted surface). */
-function clickPoint(mesh, click) {
-  const p = mesh.positions;
-  const at = (v) => [p[3 * v], p[3 * v + 1], p[3 * v + 2]];
-  if (click.vertex !== undefined) return at(click.vertex);
-  const corners = [0, 1, 2].map((k) => at(mesh.indices[3 * click.face + k]));
-  return [0, 1, 2].map((a) => corners.reduce((sum, c, k) => sum + click.bary[k] * c[a], 0));
 }
 
 export async function mount(root) {
@@ -41,6 +33,8 @@ export async function mount(root) {
   root.append(h('div', { class: 'columns' }, side, h('div', { class: 'stage' }, h('div', {}, meshCaption, meshPane), h('div', {}, photoCaption, photoPane))));
   const viewer = new Viewer(meshPane);
   const photoView = new PhotoView(photoPane);
+  // The e2e test finds the clicks on the photo through this.
+  window.faunaResults = { photoView };
 
   async function showJob(id) {
     body.replaceChildren();
@@ -50,8 +44,11 @@ export async function mount(root) {
       return;
     }
     const base = `/v1/jobs/${id}/results`;
-    const [index, cameras, set, tetmesh, ghost, rest] = await Promise.all([
-      get(base), get(`${base}/cameras.json`),
+    const index = await get(base);
+    const [cameras, verdicts, set, tetmesh, ghost, rest] = await Promise.all([
+      get(`${base}/cameras.json`),
+      // Fits from before clicks.json have none.
+      index.files.some((f) => f.name === 'clicks.json') ? get(`${base}/clicks.json`) : null,
       get(`/v1/templates/${job.template_id}/annotations/${job.annotation_set_id}`),
       get(`/v1/templates/${job.template_id}/tetmesh`),
       getBytes(`/v1/templates/${job.template_id}/mesh.glb`).then(parseGlb),
@@ -64,6 +61,13 @@ export async function mount(root) {
     const showGhost = h('input', { type: 'checkbox', id: 'toggle-ghost' });
     const atRest = h('input', { type: 'checkbox', id: 'toggle-rest' });
     const rmse = h('div', { class: 'caption', id: 'result-rmse' });
+    const suspects = h('div', { id: 'result-suspects' });
+    const suspectTotal = verdicts ? verdicts.images.flatMap((im) => im.clicks).filter((c) => c.suspect).length : 0;
+    const fixSuspects = h('button', {
+      id: 'fix-suspects', disabled: !suspectTotal,
+      title: verdicts ? plural(suspectTotal, 'suspect click') : 'this fit predates clicks.json',
+      onclick: () => { location.hash = `#/annotate?template=${job.template_id}&set=${job.annotation_set_id}&job=${job.id}`; },
+    }, 'Fix suspect clicks');
     const legend = heatLegend(max);
     const species = h('input', { id: 'prior-species', placeholder: 'species', size: 10 });
     const priorName = h('input', { id: 'prior-name', placeholder: 'name', size: 12 });
@@ -78,8 +82,9 @@ export async function mount(root) {
     body.append(
       h('div', { class: 'panel' },
         h('div', { class: 'caption' }, `mode ${job.mode}, solver ${job.solver}, ${tetmesh.tets.length} tets, attempt ${index.attempt}`),
-        tabs, rmse, legend,
-        h('div', {}, h('label', {}, showTets, 'tets'), h('label', {}, showGhost, 'template ghost'), h('label', {}, atRest, 'stiffness on the template'))),
+        tabs, rmse, suspects, legend,
+        h('div', {}, h('label', {}, showTets, 'tets'), h('label', {}, showGhost, 'template ghost'), h('label', {}, atRest, 'stiffness on the template')),
+        h('p', {}, fixSuspects, ' ', h('span', { class: 'caption' }, 'opens the set in Annotate; saving there makes a new set'))),
       h('div', { class: 'panel' }, h('h3', {}, 'Downloads'),
         h('div', { id: 'downloads' }, ...index.files.map((f) => h('button', { onclick: () => guard(() => download(`${base}/${f.name}`, f.name)), title: `${f.bytes} bytes` }, f.name), ' '))),
       h('div', { class: 'panel' }, h('h3', {}, 'Store as prior'),
@@ -109,14 +114,20 @@ export async function mount(root) {
       const width = image.width ?? picture?.width ?? 1000;
       const height = image.height ?? picture?.height ?? 1000;
       photoView.setImage(picture, width, height);
-      const clicked = image.clicks.map((c) => ({ x: c.x, y: c.y }));
-      const fitted = image.clicks.map((c) => project(camera, clickPoint(deformed, c)));
+      // Per click: its pixel, its fitted pixel, and its residual if suspect.
+      const fit = verdicts?.images.find((im) => im.id === camera.id)?.clicks;
+      const rows = fit
+        ? fit.map((v) => ({ k: v.index, click: { x: v.x, y: v.y }, fitted: { x: v.fitted_x, y: v.fitted_y }, suspect: v.suspect ? v.residual_px : null }))
+        : image.clicks.map((c, k) => ({ k, click: { x: c.x, y: c.y }, fitted: project(camera, clickPoint(deformed, c)), suspect: null }));
       photoView.setMarkers([
-        ...clicked.map((p, k) => ({ ...p, label: k + 1, color: '#2e7d32' })),
-        ...fitted.map((p) => ({ ...p, color: '#e53935', cross: true })),
-      ], clicked.map((p, k) => [p, fitted[k]]));
-      photoCaption.textContent = `${picture ? 'photo' : 'no photo stored'}: clicks (green, numbered) and the fitted mesh's keypoints (red ×)`;
+        ...rows.map((r) => ({ ...r.click, label: r.k + 1, color: '#2e7d32', suspect: r.suspect })),
+        ...rows.map((r) => ({ ...r.fitted, color: '#1e88e5', cross: true })),
+      ], rows.map((r) => [r.click, r.fitted]));
+      photoCaption.textContent = `${picture ? 'photo' : 'no photo stored'}: clicks (green, numbered), where the fit puts them (blue ×)${fit ? ', suspect clicks in red rings with how far off they are' : ''}`;
       rmse.textContent = `reprojection RMSE ${fmt(camera.reprojection_rmse_px)} px`;
+      const flagged = rows.filter((r) => r.suspect !== null).length;
+      suspects.textContent = fit ? plural(flagged, 'suspect click') : '';
+      suspects.className = flagged ? 'warn' : 'caption';
       meshPane.dataset.ready = camera.id;
     }
 
@@ -139,5 +150,6 @@ export async function mount(root) {
     window.removeEventListener('hashchange', onHash);
     viewer.dispose();
     photoView.dispose();
+    delete window.faunaResults;
   };
 }

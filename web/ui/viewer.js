@@ -74,6 +74,15 @@ export function vertexNormals(positions, indices) {
   return normals;
 }
 
+/** The surface point a click of annotations.json (`vertex`, or `face` + `bary`) names on `mesh`. */
+export function clickPoint(mesh, click) {
+  const p = mesh.positions;
+  const at = (v) => [p[3 * v], p[3 * v + 1], p[3 * v + 2]];
+  if (click.vertex !== undefined) return at(click.vertex);
+  const corners = [0, 1, 2].map((k) => at(mesh.indices[3 * click.face + k]));
+  return [0, 1, 2].map((a) => corners.reduce((sum, c, k) => sum + click.bary[k] * c[a], 0));
+}
+
 /** The unique edges of tetrahedra (`[[a, b, c, d], ...]`) as line indices. */
 export function tetEdges(tets) {
   const seen = new Set();
@@ -378,8 +387,13 @@ export class Viewer {
   }
 }
 
-/** A numbered marker: a disc with its label (shared by the photo view). */
-export function drawMarker(ctx, { x, y }, { label, color = '#d33', ring = false, cross = false }) {
+/**
+ * A numbered marker: a disc with its label (shared by the photo view);
+ * `ring` outlines it in black (selected); `suspect`, the residual in pixels
+ * of a click the fit flagged, circles it in red and writes it by the label.
+ */
+export function drawMarker(ctx, { x, y }, { label, color = '#d33', ring = false, cross = false, suspect = null }) {
+  const flagged = typeof suspect === 'number';
   ctx.save();
   if (cross) {
     ctx.strokeStyle = color;
@@ -397,13 +411,22 @@ export function drawMarker(ctx, { x, y }, { label, color = '#d33', ring = false,
     ctx.fill();
     ctx.stroke();
   }
+  if (flagged) {
+    ctx.strokeStyle = '#e53935';
+    ctx.lineWidth = 2.5;
+    ctx.beginPath();
+    ctx.arc(x, y, 12, 0, 2 * Math.PI);
+    ctx.stroke();
+  }
   if (label !== undefined) {
+    const text = flagged ? `${label} · ${Math.round(suspect)} px` : String(label);
+    const offset = flagged ? 12 : 8;
     ctx.font = 'bold 11px sans-serif';
     ctx.fillStyle = '#fff';
     ctx.strokeStyle = '#000';
     ctx.lineWidth = 3;
-    ctx.strokeText(String(label), x + 8, y - 8);
-    ctx.fillText(String(label), x + 8, y - 8);
+    ctx.strokeText(text, x + offset, y - offset);
+    ctx.fillText(text, x + offset, y - offset);
   }
   ctx.restore();
 }
