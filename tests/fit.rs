@@ -556,9 +556,9 @@ fn robust_fits_of_exact_clicks_are_the_plain_fits() {
     }
 }
 
-/// A click on the far side of the animal is left out and flagged; the fit
-/// is then close to the fit without that click, while with `robust` off it
-/// is pulled away.
+/// In every mode, a click on the far side of the animal is left out and
+/// flagged; the fit is then close to the fit without that click, while with
+/// `robust` off it is pulled away.
 #[test]
 fn a_wrong_click_is_left_out_and_flagged() {
     let (data, template) = dataset();
@@ -582,66 +582,64 @@ fn a_wrong_click_is_left_out_and_flagged() {
     clicks[k].y = 2.0 * cy - clicks[k].y;
     let mut without = clean.clone();
     without.images[0].clicks.remove(k);
-    let params = |robust| FitParams {
-        steps: 3,
-        max_iter: 3,
-        robust,
-        ..FitParams::default()
-    };
-    let fitted = |annotations: &Annotations, robust| {
-        let mut solver = fauna::solve::admm::AdmmSolver::default();
-        run(
-            template,
-            annotations,
-            Mode::Proposed,
-            None,
-            &params(robust),
-            &mut solver,
-        )
-        .unwrap()
-        .0
-    };
-    let (robust, plain, reference) = (
-        fitted(&wrong, true),
-        fitted(&wrong, false),
-        fitted(&without, false),
-    );
-    let verdict = &robust.images[0].clicks;
-    let flagged: Vec<usize> = verdict
-        .iter()
-        .filter(|c| c.suspect)
-        .map(|c| c.index)
-        .collect();
-    assert_eq!(flagged, [k], "{verdict:?}");
-    assert_eq!(verdict[k].weight, 0.0);
-    assert!(robust.images[1]
-        .clicks
-        .iter()
-        .all(|c| !c.suspect && c.weight == 1.0));
-    // the verdict's fitted pixel is the camera's projection of the fitted surface
-    let ClickTarget::Vertex(v) = wrong.images[0].clicks[k].target else {
-        unreachable!()
-    };
-    let [x, y] = robust.images[0]
-        .camera
-        .project(&robust.images[0].surface[v as usize]);
-    assert!((x - verdict[k].fitted_x).abs() < 1e-9 && (y - verdict[k].fitted_y).abs() < 1e-9);
     let diagonal = data.template.mesh.bounding_box().unwrap().diagonal();
-    let gap = |a: &FitResult, b: &FitResult| {
-        let (s, t) = (&a.images[0].surface, &b.images[0].surface);
-        s.iter().zip(t).map(|(p, q)| (p - q).norm()).sum::<f64>() / s.len() as f64 / diagonal
-    };
-    // the robust fit is the fit without the wrong click; the plain one is not
-    assert!(
-        gap(&robust, &reference) < 1e-4,
-        "{}",
-        gap(&robust, &reference)
-    );
-    assert!(
-        gap(&plain, &reference) > 1e-3,
-        "{}",
-        gap(&plain, &reference)
-    );
+    let prior = vec![1.5; template.tets.tets.len()];
+    for mode in [Mode::Unbounded, Mode::Uniform, Mode::Proposed, Mode::Prior] {
+        let fitted = |annotations: &Annotations, robust| {
+            let params = FitParams {
+                steps: 3,
+                max_iter: 3,
+                robust,
+                ..FitParams::default()
+            };
+            let (mut solver, _) = fauna::fit::solver_for(mode, Default::default()).unwrap();
+            let prior = (mode == Mode::Prior).then_some(prior.as_slice());
+            run(template, annotations, mode, prior, &params, solver.as_mut())
+                .unwrap()
+                .0
+        };
+        let (robust, plain, reference) = (
+            fitted(&wrong, true),
+            fitted(&wrong, false),
+            fitted(&without, false),
+        );
+        let verdict = &robust.images[0].clicks;
+        let flagged: Vec<usize> = verdict
+            .iter()
+            .filter(|c| c.suspect)
+            .map(|c| c.index)
+            .collect();
+        assert_eq!(flagged, [k], "{mode}: {verdict:?}");
+        assert_eq!(verdict[k].weight, 0.0, "{mode}");
+        assert!(
+            robust.images[1]
+                .clicks
+                .iter()
+                .all(|c| !c.suspect && c.weight == 1.0),
+            "{mode}"
+        );
+        // the verdict's fitted pixel is the camera's projection of the fitted surface
+        let ClickTarget::Vertex(v) = wrong.images[0].clicks[k].target else {
+            unreachable!()
+        };
+        let [x, y] = robust.images[0]
+            .camera
+            .project(&robust.images[0].surface[v as usize]);
+        assert!(
+            (x - verdict[k].fitted_x).abs() < 1e-9 && (y - verdict[k].fitted_y).abs() < 1e-9,
+            "{mode}"
+        );
+        let gap = |a: &FitResult, b: &FitResult| {
+            let (s, t) = (&a.images[0].surface, &b.images[0].surface);
+            s.iter().zip(t).map(|(p, q)| (p - q).norm()).sum::<f64>() / s.len() as f64 / diagonal
+        };
+        // the robust fit is the fit without the wrong click (up to the
+        // stopping points of the solves: the image is normalised by all of
+        // its clicks; 0.6–4e-4 of the diagonal apart), the plain one is far off
+        let (near, far) = (gap(&robust, &reference), gap(&plain, &reference));
+        eprintln!("{mode}: robust {near:.2e}, plain {far:.2e} from the fit without the click");
+        assert!(near < 1e-3 && far > 10.0 * near, "{mode}: {near} {far}");
+    }
 }
 
 /// An image whose pixels belong to other clicks (shuffled) is an error
