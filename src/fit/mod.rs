@@ -5,7 +5,7 @@ pub mod output;
 pub mod robust;
 
 use crate::annotations::Annotations;
-use crate::camera::fit::{fit_weak_perspective, CameraFitOptions};
+use crate::camera::fit::{fit_weak_perspective, CameraError, CameraFitOptions};
 use crate::camera::WeakPerspective;
 use crate::mesh::Vec3;
 use crate::prepare::PreparedTemplate;
@@ -96,6 +96,14 @@ pub struct FitParams {
 
 fn robust_by_default() -> bool {
     FitParams::default().robust
+}
+
+impl FitParams {
+    fn camera_options(&self) -> CameraFitOptions {
+        CameraFitOptions {
+            square_pixels: self.square_pixels,
+        }
+    }
 }
 
 impl Default for FitParams {
@@ -277,6 +285,33 @@ struct ImageData {
     targets: Vec<Vector2<f64>>,
 }
 
+impl ImageData {
+    /// The clicked surface points for the tet vertices `vertices`.
+    fn points(&self, vertices: &[Vec3]) -> Vec<Vec3> {
+        self.rows.iter().map(|r| apply_row(r, vertices)).collect()
+    }
+
+    /// The clicks' pixels in the normalised image frame.
+    fn normalised_pixels(&self) -> Vec<[f64; 2]> {
+        self.targets.iter().map(|t| [t.x, t.y]).collect()
+    }
+
+    /// A camera fit's error, naming this image.
+    fn camera_error(&self, error: CameraError) -> FitError {
+        match error {
+            CameraError::NoConsensus { agreeing, clicks } => FitError::NoConsensus {
+                image: self.id.clone(),
+                agreeing,
+                clicks,
+            },
+            e => FitError::Image {
+                image: self.id.clone(),
+                message: e.to_string(),
+            },
+        }
+    }
+}
+
 /// The current state of one image in normalised units.
 #[derive(Debug, Clone)]
 struct ImageState {
@@ -367,14 +402,15 @@ pub fn fit(
         .zip(&setup.images)
         .map(|(state, image)| {
             let tet_vertices: Vec<Vec3> = state.vertices.iter().map(|v| norm.invert(v)).collect();
-            let (camera, rmse) = pixel_camera(&state.camera, image, template, &state.vertices);
+            let camera = pixel_camera(&state.camera, image, template);
+            let points = image.points(&tet_vertices);
             ImageFit {
                 id: image.id.clone(),
                 surface: template.embedding.apply(&tet_vertices),
+                reprojection_rmse_px: camera.reprojection_rmse(&points, &image.pixels),
+                clicks: robust::verdicts(image, &camera, &points, &state.weights),
                 tet_vertices,
                 camera,
-                reprojection_rmse_px: rmse,
-                clicks: robust::verdicts(image, state, template),
             }
         })
         .collect();
@@ -612,10 +648,18 @@ fn run_pass(
             }
         }
         let distortion = distortion(gradient, &states, &bounds, mode, params.eps);
+        let views: Vec<PixelView> = states
+            .iter()
+            .zip(images)
+            .map(|(state, image)| PixelView::of(state, image, template))
+            .collect();
         let suspect_clicks = states
             .iter()
             .zip(images)
-            .flat_map(|(state, image)| robust::verdicts(image, state, template))
+            .zip(&views)
+            .flat_map(|((state, image), view)| {
+                robust::verdicts(image, &view.camera, &view.points, &state.weights)
+            })
             .filter(|v| v.suspect)
             .count();
         let record = ProgressRecord {
@@ -632,10 +676,10 @@ fn run_pass(
             iterations,
             stop_reason: stop_reason.into(),
             energy,
-            reprojection_rmse_px: states
+            reprojection_rmse_px: views
                 .iter()
                 .zip(images)
-                .map(|(s, i)| pixel_camera(&s.camera, i, template, &s.vertices).1)
+                .map(|(view, image)| view.camera.reprojection_rmse(&view.points, &image.pixels))
                 .sum::<f64>()
                 / states.len().max(1) as f64,
             max_distortion: distortion.max,
@@ -741,22 +785,16 @@ fn fit_camera(
     params: &FitParams,
 ) -> Result<(WeakPerspective, Vec<f64>), FitError> {
     let (points, targets): (Vec<Vec3>, Vec<[f64; 2]>) = image
-        .rows
-        .iter()
-        .zip(&image.targets)
+        .points(vertices)
+        .into_iter()
+        .zip(image.normalised_pixels())
         .zip(weights)
         .filter(|(_, &w)| w > 0.0)
-        .map(|((r, t), _)| (apply_row(r, vertices), [t.x, t.y]))
+        .map(|(click, _)| click)
         .unzip();
-    let options = CameraFitOptions {
-        square_pixels: params.square_pixels,
-    };
-    fit_weak_perspective(&points, &targets, &options)
+    fit_weak_perspective(&points, &targets, &params.camera_options())
         .map(|fit| (fit.camera, weights.to_vec()))
-        .map_err(|e| FitError::Image {
-            image: image.id.clone(),
-            message: e.to_string(),
-        })
+        .map_err(|e| image.camera_error(e))
 }
 
 fn image_term(
@@ -795,14 +833,13 @@ fn image_term(
     }
 }
 
-/// The camera mapping template units to pixels, and its reprojection RMSE
-/// (pixels) on the image's clicks for the normalised tet vertices `vertices`.
+/// The camera mapping template units to pixels of the normalised camera
+/// `normalised` of `image`.
 fn pixel_camera(
     normalised: &WeakPerspective,
     image: &ImageData,
     template: &PreparedTemplate,
-    vertices: &[Vec3],
-) -> (WeakPerspective, f64) {
+) -> WeakPerspective {
     // With X_n = s₃ (X − c₃) and p = c₂ + F q / S, F = diag(1, −1):
     // rows r₁ and −r₂ (completed by −r₃: a proper rotation), scales α s₃ / S.
     let norm = template.normalization;
@@ -810,22 +847,32 @@ fn pixel_camera(
     let m = normalised.rotation.matrix();
     let flip = Matrix3::from_diagonal(&Vec3::new(1.0, -1.0, -1.0));
     let centre = [0, 1].map(|k| normalised.scale[k] * s3 * m.row(k).transpose().dot(&norm.center));
-    let camera = WeakPerspective {
+    WeakPerspective {
         scale: [0, 1].map(|k| normalised.scale[k] * s3 / s2),
         rotation: Rotation3::from_matrix_unchecked(flip * m),
         translation: [
             image.frame.centre.x + (normalised.translation[0] - centre[0]) / s2,
             image.frame.centre.y - (normalised.translation[1] - centre[1]) / s2,
         ],
-    };
-    let template_units: Vec<Vec3> = vertices.iter().map(|v| norm.invert(v)).collect();
-    let points: Vec<Vec3> = image
-        .rows
-        .iter()
-        .map(|r| apply_row(r, &template_units))
-        .collect();
-    let rmse = camera.reprojection_rmse(&points, &image.pixels);
-    (camera, rmse)
+    }
+}
+
+/// An image of a fit in pixels: its pixel camera and the clicked surface
+/// points in template units.
+struct PixelView {
+    camera: WeakPerspective,
+    points: Vec<Vec3>,
+}
+
+impl PixelView {
+    fn of(state: &ImageState, image: &ImageData, template: &PreparedTemplate) -> PixelView {
+        let norm = template.normalization;
+        let template_units: Vec<Vec3> = state.vertices.iter().map(|v| norm.invert(v)).collect();
+        PixelView {
+            camera: pixel_camera(&state.camera, image, template),
+            points: image.points(&template_units),
+        }
+    }
 }
 
 struct Distortion {

@@ -47,13 +47,11 @@
 //! suspect (a residual beyond [`TUKEY`] σ̂, σ̂ at least [`VERDICT_FLOOR`] of
 //! the spread), for the user to fix.
 
-use super::{pixel_camera, FitError, FitParams, ImageData, ImageState, Setup};
+use super::{FitError, FitParams, ImageData, ImageState, PixelView, Setup};
 use crate::annotations::MIN_CLICKS;
-use crate::camera::{consensus_camera, fit_robust, CameraError, CameraFitOptions, WeakPerspective};
+use crate::camera::{consensus_camera, fit_robust, WeakPerspective};
 use crate::mesh::Vec3;
-use crate::prepare::PreparedTemplate;
 use crate::robust::{residual_scale, TUKEY};
-use crate::tet::embed::apply_row;
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 
@@ -132,24 +130,15 @@ pub(super) fn robust_camera(
     params: &FitParams,
     along: f64,
 ) -> Result<(WeakPerspective, Vec<f64>), FitError> {
-    let points: Vec<Vec3> = image.rows.iter().map(|r| apply_row(r, vertices)).collect();
-    let targets: Vec<[f64; 2]> = image.targets.iter().map(|t| [t.x, t.y]).collect();
-    let options = CameraFitOptions {
-        square_pixels: params.square_pixels,
-    };
     let annealed = SPREAD * SCALE_START * (SCALE_END / SCALE_START).powf(along);
     let floor = (MIN_SCALE_PX * image.frame.scale).max(annealed);
-    let fit = fit_robust(&points, &targets, &options, floor).map_err(|e| match e {
-        CameraError::NoConsensus { agreeing, clicks } => FitError::NoConsensus {
-            image: image.id.clone(),
-            agreeing,
-            clicks,
-        },
-        e => FitError::Image {
-            image: image.id.clone(),
-            message: e.to_string(),
-        },
-    })?;
+    let fit = fit_robust(
+        &image.points(vertices),
+        &image.normalised_pixels(),
+        &params.camera_options(),
+        floor,
+    )
+    .map_err(|e| image.camera_error(e))?;
     Ok((fit.camera, fit.weights))
 }
 
@@ -161,17 +150,20 @@ pub(super) fn kept_clicks(setup: &Setup, states: &[ImageState]) -> Result<Vec<Ve
         .iter()
         .zip(&setup.images)
         .map(|(state, image)| {
-            let verdicts = verdicts_with(image, state, setup.template, DROP_FLOOR);
-            let at_rest: Vec<Vec3> = image
-                .rows
-                .iter()
-                .map(|r| apply_row(r, &setup.rest))
-                .collect();
+            let view = PixelView::of(state, image, setup.template);
+            let verdicts = verdicts_with(
+                image,
+                &view.camera,
+                &view.points,
+                &state.weights,
+                DROP_FLOOR,
+            );
+            let at_rest = image.points(&setup.rest);
             // where the detection puts each click, normalised image units
             let fitted: Vec<Vector2<f64>> = image
-                .rows
+                .points(&state.vertices)
                 .iter()
-                .map(|r| state.camera.project(&apply_row(r, &state.vertices)).into())
+                .map(|x| state.camera.project(x).into())
                 .collect();
             let scale = 0.5 * (state.camera.scale[0] + state.camera.scale[1]);
             let contradicted = |k: usize| {
@@ -214,20 +206,14 @@ pub(super) fn check_agreement(
     state: &ImageState,
     params: &FitParams,
 ) -> Result<(), FitError> {
-    let points: Vec<Vec3> = image
-        .rows
-        .iter()
-        .map(|r| apply_row(r, &state.vertices))
-        .collect();
-    let targets: Vec<[f64; 2]> = image.targets.iter().map(|t| [t.x, t.y]).collect();
-    let options = CameraFitOptions {
-        square_pixels: params.square_pixels,
-    };
-    let consensus =
-        consensus_camera(&points, &targets, AGREEMENT, &options).map_err(|e| FitError::Image {
-            image: image.id.clone(),
-            message: e.to_string(),
-        })?;
+    let points = image.points(&state.vertices);
+    let consensus = consensus_camera(
+        &points,
+        &image.normalised_pixels(),
+        AGREEMENT,
+        &params.camera_options(),
+    )
+    .map_err(|e| image.camera_error(e))?;
     let agreeing = consensus.agreeing();
     if 2 * agreeing < points.len() {
         return Err(FitError::NoConsensus {
@@ -239,36 +225,36 @@ pub(super) fn check_agreement(
     Ok(())
 }
 
-/// The verdict on every click of `image` in `state` (module docs).
+/// The verdict on every click of `image` (module docs) under the pixel
+/// camera `camera`, `points` the clicked surface points (template units)
+/// and `weights` the clicks' weights in the fit.
 pub(super) fn verdicts(
     image: &ImageData,
-    state: &ImageState,
-    template: &PreparedTemplate,
+    camera: &WeakPerspective,
+    points: &[Vec3],
+    weights: &[f64],
 ) -> Vec<ClickVerdict> {
-    verdicts_with(image, state, template, VERDICT_FLOOR)
+    verdicts_with(image, camera, points, weights, VERDICT_FLOOR)
 }
 
-/// Each click's pixel, fitted pixel and residual under `state`, its weight
-/// there, and whether the residual exceeds [`TUKEY`] σ̂, σ̂ the residuals'
-/// scale but at least `floor` of the spread.
+/// Each click's pixel, fitted pixel and residual, its weight, and whether
+/// the residual exceeds [`TUKEY`] σ̂, σ̂ the residuals' scale but at least
+/// `floor` of the spread.
 fn verdicts_with(
     image: &ImageData,
-    state: &ImageState,
-    template: &PreparedTemplate,
+    camera: &WeakPerspective,
+    points: &[Vec3],
+    weights: &[f64],
     floor: f64,
 ) -> Vec<ClickVerdict> {
-    let (camera, _) = pixel_camera(&state.camera, image, template, &state.vertices);
-    let norm = template.normalization;
-    let units: Vec<Vec3> = state.vertices.iter().map(|v| norm.invert(v)).collect();
-    let points: Vec<Vec3> = image.rows.iter().map(|r| apply_row(r, &units)).collect();
-    let r = camera.residual_norms(&points, &image.pixels);
+    let r = camera.residual_norms(points, &image.pixels);
     let spread_px = SPREAD / image.frame.scale;
     let scale = residual_scale(&r, MIN_SCALE_PX).max(floor * spread_px);
     points
         .iter()
         .zip(&image.pixels)
         .zip(&r)
-        .zip(&state.weights)
+        .zip(weights)
         .enumerate()
         .map(|(index, (((x, p), &r), &weight))| {
             let [fitted_x, fitted_y] = camera.project(x);
