@@ -9,7 +9,7 @@ use fauna::annotations::{Annotations, ClickTarget};
 use fauna::fit::output::StiffnessFile;
 use fauna::fit::{fit, FitError, FitJob, FitParams, FitResult, Mode, ProgressRecord};
 use fauna::mesh::{SurfaceMesh, Vec3};
-use fauna::prepare::{prepare, PrepareParams, PreparedTemplate};
+use fauna::prepare::{prepare, Mesher, PrepareParams, PreparedTemplate};
 use fauna::solve::unbounded::LeastSquaresSolver;
 use fauna::solve::ConvexSolver;
 use fauna::synth::SynthDataset;
@@ -217,6 +217,7 @@ fn a_stiffness_file_is_a_prior_only_for_its_own_tet_mesh() {
             target_tets: 200,
             ..PrepareParams::default()
         },
+        Mesher::InProcess,
         Vec::new(),
     )
     .unwrap();

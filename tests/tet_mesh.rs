@@ -5,7 +5,7 @@
 mod common;
 
 use fauna::mesh::{SurfaceMesh, Vec3};
-use fauna::prepare::{prepare, PrepareParams, PreparedTemplate};
+use fauna::prepare::{prepare, Mesher, PrepareParams, PreparedTemplate};
 use fauna::synth::{generate, SynthParams};
 use fauna::tet::build::MAX_CONDITION;
 use fauna::tet::deform::DeformationGradient;
@@ -15,7 +15,7 @@ const TARGET: usize = 1500;
 /// The checks every prepared template must pass; returns it for more.
 fn check_prepared(name: &str, surface: &SurfaceMesh) -> PreparedTemplate {
     let prepared =
-        prepare(surface, None, &PrepareParams::default(), Vec::new()).expect("prepare succeeds");
+        prepare(surface, None, &PrepareParams::default(), Mesher::InProcess, Vec::new()).expect("prepare succeeds");
     let (tets, r) = (&prepared.tets, &prepared.report);
     let m = tets.tets.len();
     assert!(

@@ -5,7 +5,7 @@ use anyhow::Result;
 use clap::{Args, Subcommand};
 use fauna::fit::{fit, solver_for, FitJob, FitParams, Mode};
 use fauna::mesh::SurfaceMesh;
-use fauna::prepare::{prepare, PrepareParams};
+use fauna::prepare::{prepare, Mesher, PrepareParams};
 use fauna::solve::SolverKind;
 use fauna::synth::{generate, SynthParams};
 use std::path::PathBuf;
@@ -94,7 +94,7 @@ fn bench_prepare(args: &PrepareBench) -> Result<()> {
         let mut last = None;
         for _ in 0..args.repeat.max(1) {
             let start = Instant::now();
-            last = Some(prepare(&mesh, None, &params, Vec::new())?);
+            last = Some(prepare(&mesh, None, &params, Mesher::InProcess, Vec::new())?);
             seconds.push(start.elapsed().as_secs_f64());
         }
         seconds.sort_by(f64::total_cmp);
@@ -121,7 +121,7 @@ fn bench_fit(args: &FitBench) -> Result<()> {
         target_tets: args.target_tets,
         ..PrepareParams::default()
     };
-    let template = prepare(&data.template.mesh, None, &params, Vec::new())?;
+    let template = prepare(&data.template.mesh, None, &params, Mesher::InProcess, Vec::new())?;
     let prior = vec![1.3; template.tets.tets.len()];
     let fit_params = FitParams {
         steps: args.steps,

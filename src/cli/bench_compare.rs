@@ -12,7 +12,7 @@ use clap::Args;
 use fauna::annotations::{Annotations, VERSION};
 use fauna::fit::{fit, solver_for, FitJob, FitParams, FitResult, Mode};
 use fauna::mesh::SurfaceMesh;
-use fauna::prepare::{prepare, PrepareParams};
+use fauna::prepare::{prepare, Mesher, PrepareParams};
 use fauna::solve::admm::{AdmmSettings, AdmmSolver};
 use fauna::solve::{ConvexSolver, SolverKind};
 use fauna::synth::views::annotated_view;
@@ -112,6 +112,7 @@ pub fn run(args: &CompareBench) -> Result<()> {
             target_tets: args.target_tets,
             ..PrepareParams::default()
         },
+        Mesher::InProcess,
         Vec::new(),
     )?;
     let prior = vec![1.3; template.tets.tets.len()];

@@ -9,10 +9,11 @@ use fauna::experiment::{make_views, table1, PoseSet, Protocol, Table1, Views};
 use fauna::fit::output::write_fit;
 use fauna::fit::FitResult;
 use fauna::mesh::io::{read_mesh, write_obj, ReadOptions};
-use fauna::prepare::{prepare, PrepareParams};
+use fauna::prepare::{prepare, ChildLimits, Mesher, PrepareParams};
 use fauna::solve::SolverKind;
 use fauna::synth::gt_map_json;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
 
 #[derive(Debug, Subcommand)]
 pub enum ExperimentCommand {
@@ -91,12 +92,19 @@ fn run_table1(args: &Table1Args) -> Result<Table1> {
         swaps: args.swaps as usize,
     };
     let views = make_views(&set, &protocol)?;
+    // a set's template may be any mesh: TetGen runs in a child process
+    let limits = ChildLimits::unlimited();
+    let cancel = AtomicBool::new(false);
     let template = prepare(
         &set.template,
         None,
         &PrepareParams {
             target_tets: args.target_tets as usize,
             seed: args.seed,
+        },
+        Mesher::Child {
+            limits: &limits,
+            cancel: &cancel,
         },
         Vec::new(),
     )

@@ -18,11 +18,12 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use fauna::fit::Mode;
 use fauna::mesh::io::ReadOptions;
-use fauna::prepare::{prepare_template, MeshSource, PrepareParams, PreparedTemplate};
+use fauna::prepare::{prepare_template, ChildLimits, MeshSource, Mesher, PrepareParams, PreparedTemplate};
 use fauna::synth::{generate, write_dataset, SynthParams};
 use fauna::tet::io::read_tet_mesh;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
 
 /// Learn how an animal deforms from a handful of user-clicked photos
 /// (Kanazawa et al., Eurographics 2016).
@@ -63,6 +64,10 @@ enum Command {
     /// Serve the HTTP API and its fitting workers on a SQLite database.
     #[cfg(feature = "service")]
     Serve(serve::ServeArgs),
+    /// The tet builder's child process (fauna::prepare::isolated).
+    #[cfg(feature = "tetgen")]
+    #[command(name = fauna::prepare::isolated::CHILD_VERB, hide = true)]
+    BuildTets { dir: PathBuf },
 }
 
 #[derive(Debug, Args)]
@@ -182,6 +187,9 @@ pub fn run() -> ExitCode {
         Command::Bench(command) => bench::run(command),
         #[cfg(feature = "service")]
         Command::Serve(args) => serve::run(&args),
+        #[cfg(feature = "tetgen")]
+        Command::BuildTets { dir } => fauna::prepare::isolated::child_main(&dir)
+            .with_context(|| format!("building tets in {}", dir.display())),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -226,7 +234,14 @@ pub(crate) fn run_prepare(
         target_tets: options.target_tets,
         seed: options.seed,
     };
-    let prepared = prepare_template(MeshSource::File(template), &read, tets, &params)
+    // TetGen may abort on a user's mesh: it runs in a child process
+    let limits = ChildLimits::unlimited();
+    let cancel = AtomicBool::new(false);
+    let mesher = Mesher::Child {
+        limits: &limits,
+        cancel: &cancel,
+    };
+    let prepared = prepare_template(MeshSource::File(template), &read, tets, &params, mesher)
         .with_context(|| format!("preparing {}", template.display()))?;
     for w in &prepared.report.warnings {
         eprintln!("warning: {}: {w}", template.display());

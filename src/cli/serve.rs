@@ -44,6 +44,16 @@ pub struct ServeArgs {
     /// Attempts before a job whose worker keeps dying is failed.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(i64).range(1..=100))]
     max_attempts: i64,
+    /// Wall-clock limit of one upload's tet meshing (its child process is
+    /// killed beyond it: 503 `mesh_limit`), seconds.
+    #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u64).range(1..=86_400))]
+    prepare_timeout_secs: u64,
+    /// Address-space limit of the tet mesher's child process, MiB.
+    #[arg(long, default_value_t = 8192, value_parser = clap::value_parser!(u64).range(256..=1 << 30))]
+    prepare_memory_mb: u64,
+    /// Uploads prepared at once; beyond, 503 `busy` with Retry-After.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=64))]
+    max_concurrent_prepares: u32,
 }
 
 pub fn run(args: &ServeArgs) -> Result<()> {
@@ -69,6 +79,9 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     config.lease = Duration::from_secs(args.lease_secs);
     config.reap_interval = Duration::from_secs(args.lease_secs.div_ceil(3).max(1));
     config.max_attempts = args.max_attempts;
+    config.mesher.wall = Some(Duration::from_secs(args.prepare_timeout_secs));
+    config.mesher.memory_bytes = Some(args.prepare_memory_mb << 20);
+    config.max_concurrent_prepares = args.max_concurrent_prepares as usize;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()

@@ -205,7 +205,11 @@ pub fn fit(
         &setup,
         &schedule,
         job.params,
-        Weighting::Fixed(&weights),
+        if job.params.robust {
+            Weighting::Kept(weights)
+        } else {
+            Weighting::Fixed(weights)
+        },
         solver,
         progress,
         cancel,
@@ -325,13 +329,17 @@ impl Setup<'_> {
 }
 
 /// How a pass weighs the clicks.
-#[derive(Debug, Clone, Copy)]
-enum Weighting<'w> {
+#[derive(Debug, Clone)]
+enum Weighting {
     /// Reweighted at every outer iteration ([`robust::robust_camera`]).
     Robust,
     /// Fixed per image and click (1 counts fully, 0 leaves a click out),
     /// with the least-squares camera of the clicks that count.
-    Fixed(&'w [Vec<f64>]),
+    Fixed(Vec<Vec<f64>>),
+    /// As `Fixed`, from the clicks the detection kept; between steps, a
+    /// click left out comes back when nothing contradicts it any more
+    /// ([`robust::readmit`]).
+    Kept(Vec<Vec<f64>>),
 }
 
 /// The end of one pass over a schedule.
@@ -349,21 +357,25 @@ fn run_pass(
     setup: &Setup,
     schedule: &[Bounds],
     params: &FitParams,
-    weighting: Weighting,
+    mut weighting: Weighting,
     solver: &mut dyn ConvexSolver,
     progress: &mut dyn FnMut(&ProgressRecord),
     cancel: &AtomicBool,
 ) -> Result<Pass, FitError> {
-    let camera = |image: &ImageData, k: usize, vertices: &[Vec3], along: f64| match weighting {
-        Weighting::Robust => robust::robust_camera(image, vertices, params, along),
-        Weighting::Fixed(weights) => fit_camera(image, vertices, &weights[k], params),
+    let camera = |weighting: &Weighting, image: &ImageData, k: usize, vertices: &[Vec3], along: f64| {
+        match weighting {
+            Weighting::Robust => robust::robust_camera(image, vertices, params, along),
+            Weighting::Fixed(weights) | Weighting::Kept(weights) => {
+                fit_camera(image, vertices, &weights[k], params)
+            }
+        }
     };
     let states = setup
         .images
         .iter()
         .enumerate()
         .map(|(k, image)| {
-            let (camera, weights) = camera(image, k, &setup.rest, 0.0)?;
+            let (camera, weights) = camera(&weighting, image, k, &setup.rest, 0.0)?;
             Ok(ImageState {
                 vertices: setup.rest.clone(),
                 camera,
@@ -390,17 +402,22 @@ fn run_pass(
         let started = Instant::now();
         // how far along the schedule: the robust weights' scale follows it
         let along = step as f64 / (schedule.len().max(2) - 1) as f64;
-        let camera =
-            |image: &ImageData, k: usize, vertices: &[Vec3]| camera(image, k, vertices, along);
         let end = step::run_step(
             setup,
             stage,
             params,
-            &camera,
+            &|image: &ImageData, k: usize, vertices: &[Vec3]| {
+                camera(&weighting, image, k, vertices, along)
+            },
             solver,
             cancel,
             &mut pass.state,
         )?;
+        if let Weighting::Kept(weights) = &mut weighting {
+            if step + 1 < schedule.len() {
+                robust::readmit(setup, &pass.state.states, weights);
+            }
+        }
         for s in &end.statuses {
             if !pass.statuses.contains(s) {
                 pass.statuses.push(*s);

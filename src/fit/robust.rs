@@ -21,8 +21,10 @@
 //!    bounds explains has weight 0.
 //! 2. **The fit**, Algorithm 1 as without `robust`, with the clicks the
 //!    detection found wrong left out (weight 0) and the others at weight 1,
-//!    and each camera fitted by least squares to the clicks that count. When
-//!    the detection finds nothing, this is the plain fit, to the bit.
+//!    and each camera fitted by least squares to the clicks that count.
+//!    Between its steps, a click left out comes back when no click that
+//!    counts contradicts it under the fit so far ([`readmit`]). When the
+//!    detection finds nothing, this is the plain fit, to the bit.
 //!
 //! A click is found wrong when, at the end of the detection, its residual
 //! exceeds [`TUKEY`] σ̂ (σ̂ at least [`DROP_FLOOR`] of the spread) **and** a
@@ -157,32 +159,12 @@ pub(super) fn kept_clicks(setup: &Setup, states: &[ImageState]) -> Result<Vec<Ve
                 &state.weights,
                 DROP_FLOOR,
             );
-            let at_rest = image.points(&setup.rest);
-            // where the detection puts each click, normalised image units
-            let fitted: Vec<Vector2<f64>> = image
-                .points(&state.vertices)
+            let witnesses: Vec<bool> = verdicts.iter().map(|v| !v.suspect).collect();
+            let contradicted = contradictions(setup, image, state, &witnesses);
+            let weights: Vec<f64> = verdicts
                 .iter()
-                .map(|x| state.camera.project(x).into())
-                .collect();
-            let scale = 0.5 * (state.camera.scale[0] + state.camera.scale[1]);
-            let contradicted = |k: usize| {
-                (0..verdicts.len()).any(|j| {
-                    let d = (at_rest[j] - at_rest[k]).norm();
-                    j != k
-                        && !verdicts[j].suspect
-                        && d <= NEIGHBOURHOOD
-                        && (image.targets[k] - fitted[j]).norm()
-                            > scale * d * (1.0 + STRETCH) + ALLOWANCE * SPREAD
-                })
-            };
-            let weights: Vec<f64> = (0..verdicts.len())
-                .map(|k| {
-                    if verdicts[k].suspect && contradicted(k) {
-                        0.0
-                    } else {
-                        1.0
-                    }
-                })
+                .zip(&contradicted)
+                .map(|(v, &c)| if v.suspect && c { 0.0 } else { 1.0 })
                 .collect();
             let kept = weights.iter().filter(|&&w| w > 0.0).count();
             if 2 * kept < weights.len() || kept < MIN_POINTS {
@@ -193,6 +175,59 @@ pub(super) fn kept_clicks(setup: &Setup, states: &[ImageState]) -> Result<Vec<Ve
                 });
             }
             Ok(weights)
+        })
+        .collect()
+}
+
+/// Puts back, between the fit's steps, the clicks left out (weight 0) that
+/// no click the fit counts contradicts under the fit's `states`: the
+/// detection's cameras are rough, and one that is a little too small makes
+/// a good click of a stretched pose look contradicted (on the Sumner cat, a
+/// camera 15% small left a good click out of a clean fit). A wrong click
+/// stays contradicted and stays out.
+pub(super) fn readmit(setup: &Setup, states: &[ImageState], weights: &mut [Vec<f64>]) {
+    for ((state, image), weights) in states.iter().zip(&setup.images).zip(weights.iter_mut()) {
+        if weights.iter().all(|&w| w > 0.0) {
+            continue;
+        }
+        let witnesses: Vec<bool> = weights.iter().map(|&w| w > 0.0).collect();
+        let contradicted = contradictions(setup, image, state, &witnesses);
+        for (w, c) in weights.iter_mut().zip(contradicted) {
+            if *w == 0.0 && !c {
+                *w = 1.0;
+            }
+        }
+    }
+}
+
+/// For every click of `image`, whether one of the `witnesses` within
+/// [`NEIGHBOURHOOD`] of it on the template contradicts it under `state`:
+/// the click's pixel lies farther from where `state` puts the witness than
+/// their distance on the template allows ([`STRETCH`], [`ALLOWANCE`]).
+fn contradictions(
+    setup: &Setup,
+    image: &ImageData,
+    state: &ImageState,
+    witnesses: &[bool],
+) -> Vec<bool> {
+    let at_rest = image.points(&setup.rest);
+    // where `state` puts each click, normalised image units
+    let fitted: Vec<Vector2<f64>> = image
+        .points(&state.vertices)
+        .iter()
+        .map(|x| state.camera.project(x).into())
+        .collect();
+    let scale = 0.5 * (state.camera.scale[0] + state.camera.scale[1]);
+    (0..at_rest.len())
+        .map(|k| {
+            (0..at_rest.len()).any(|j| {
+                let d = (at_rest[j] - at_rest[k]).norm();
+                j != k
+                    && witnesses[j]
+                    && d <= NEIGHBOURHOOD
+                    && (image.targets[k] - fitted[j]).norm()
+                        > scale * d * (1.0 + STRETCH) + ALLOWANCE * SPREAD
+            })
         })
         .collect()
 }

@@ -13,7 +13,7 @@ pub type Vec3 = Vector3<f64>;
 
 /// A triangle surface mesh. Vertex order is significant: every mesh fauna
 /// writes keeps the template's vertex order.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SurfaceMesh {
     pub positions: Vec<Vec3>,
     pub faces: Vec<[u32; 3]>,

@@ -14,6 +14,8 @@ pub struct ApiError {
     pub code: &'static str,
     pub message: String,
     pub details: Value,
+    /// Seconds for a `Retry-After` header (503 `busy`).
+    pub retry_after: Option<u32>,
 }
 
 pub type ApiResult<T> = Result<T, ApiError>;
@@ -25,6 +27,7 @@ impl ApiError {
             code,
             message: message.into(),
             details: Value::Null,
+            retry_after: None,
         }
     }
 
@@ -71,6 +74,14 @@ impl ApiError {
         )
     }
 
+    /// 503 `busy`: try again in `retry_after` seconds.
+    pub fn busy(message: impl Into<String>, retry_after: u32) -> ApiError {
+        ApiError {
+            retry_after: Some(retry_after),
+            ..ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "busy", message)
+        }
+    }
+
     pub fn internal(message: impl std::fmt::Display) -> ApiError {
         tracing::error!("internal error: {message}");
         ApiError::new(
@@ -109,19 +120,45 @@ impl IntoResponse for ApiError {
                 .headers_mut()
                 .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
         }
+        if let Some(seconds) = self.retry_after {
+            response
+                .headers_mut()
+                .insert(header::RETRY_AFTER, HeaderValue::from(seconds));
+        }
         response
     }
 }
 
+/// SQLite's primary result code for a full disk (or database size limit).
+const SQLITE_FULL: &str = "13";
+
+/// 507 `storage_full`: nothing was stored; retry once space is freed.
+fn storage_full(e: impl std::fmt::Display) -> ApiError {
+    tracing::error!("storage full: {e}");
+    ApiError::new(
+        StatusCode::INSUFFICIENT_STORAGE,
+        "storage_full",
+        format!("the server's disk is full, nothing was stored: {e}"),
+    )
+}
+
 impl From<sqlx::Error> for ApiError {
     fn from(e: sqlx::Error) -> ApiError {
-        ApiError::internal(format!("database: {e}"))
+        match &e {
+            sqlx::Error::Database(d) if d.code().is_some_and(|c| c == SQLITE_FULL) => {
+                storage_full(format!("database: {e}"))
+            }
+            _ => ApiError::internal(format!("database: {e}")),
+        }
     }
 }
 
 impl From<std::io::Error> for ApiError {
     fn from(e: std::io::Error) -> ApiError {
-        ApiError::internal(format!("storage: {e}"))
+        match e.kind() {
+            std::io::ErrorKind::StorageFull => storage_full(format!("storage: {e}")),
+            _ => ApiError::internal(format!("storage: {e}")),
+        }
     }
 }
 

@@ -24,7 +24,7 @@ use state::AppState;
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
-use tokio::sync::{broadcast, watch, Notify};
+use tokio::sync::{broadcast, watch, Notify, Semaphore};
 
 /// A server started by [`start`].
 pub struct Server {
@@ -68,7 +68,9 @@ pub async fn start(config: Config) -> anyhow::Result<Server> {
     let db = db::Db::open(&config.db, 8)
         .await
         .with_context(|| format!("opening the database {}", config.db.display()))?;
-    let store = store::Store::open(&config.data_dir)
+    let mut config = config;
+    config.mesher.scratch = Some(config.data_dir.join("tmp"));
+    let store = store::Store::open(&config.data_dir, config.mesher.clone())
         .with_context(|| format!("opening the data directory {}", config.data_dir.display()))?;
     // One server owns its database: whatever was running belonged to a process that died.
     for (id, status) in db::jobs::reap(&db, true).await? {
@@ -83,6 +85,7 @@ pub async fn start(config: Config) -> anyhow::Result<Server> {
         .with_context(|| format!("binding {}", config.addr))?;
     let addr = listener.local_addr()?;
     let (stop, shutdown) = watch::channel(false);
+    let prepares = Arc::new(Semaphore::new(config.max_concurrent_prepares));
     let state = Arc::new(AppState {
         config,
         db,
@@ -93,6 +96,7 @@ pub async fn start(config: Config) -> anyhow::Result<Server> {
         running: Mutex::new(HashMap::new()),
         fit_pool: pool::fit_pool().context("starting the fit threads")?,
         shutdown,
+        prepares,
     });
     if state.config.tokens.is_none() {
         tracing::warn!("no --token-file: no authentication, serving on loopback only");

@@ -2,13 +2,14 @@
 //! database, the file store, the metrics and the fits running in this process.
 
 use super::{auth, db, metrics, store};
+use crate::prepare::ChildLimits;
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-use tokio::sync::{broadcast, watch, Notify};
+use tokio::sync::{broadcast, watch, Notify, Semaphore};
 
 /// How `fauna serve` runs.
 #[derive(Debug, Clone)]
@@ -29,6 +30,11 @@ pub struct Config {
     /// How often the reaper looks for expired leases.
     pub reap_interval: Duration,
     pub max_attempts: i64,
+    /// The tet mesher's child process: its executable and limits (the
+    /// scratch directory is the data directory's `tmp/`).
+    pub mesher: ChildLimits,
+    /// Uploads prepared at once; beyond, 503 `busy` with Retry-After.
+    pub max_concurrent_prepares: usize,
 }
 
 impl Config {
@@ -46,6 +52,12 @@ impl Config {
             lease: Duration::from_secs(30),
             reap_interval: Duration::from_secs(5),
             max_attempts: 3,
+            mesher: ChildLimits {
+                wall: Some(Duration::from_secs(300)),
+                memory_bytes: Some(8 << 30),
+                ..ChildLimits::unlimited()
+            },
+            max_concurrent_prepares: 2,
         }
     }
 }
@@ -71,6 +83,8 @@ pub struct AppState {
     pub fit_pool: rayon::ThreadPool,
     /// Becomes true when the server shuts down.
     pub shutdown: watch::Receiver<bool>,
+    /// One permit per upload being prepared (`Config::max_concurrent_prepares`).
+    pub prepares: Arc<Semaphore>,
 }
 
 impl AppState {

@@ -15,11 +15,18 @@ use super::db::templates::TemplateRow;
 use crate::fsutil::write_atomic;
 use crate::mesh::io::{read_mesh_bytes, MeshError, MeshErrorKind, MeshFormat, ReadOptions};
 use crate::mesh::SurfaceMesh;
-use crate::prepare::{prepare, PrepareError, PrepareParams, PreparedTemplate};
+use crate::prepare::{prepare, ChildLimits, Mesher, PrepareError, PrepareParams, PreparedTemplate};
 use sha2::{Digest, Sha256};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
+
+/// Bytes free for an unprivileged writer on the file system of `path`.
+pub fn free_bytes(path: &Path) -> std::io::Result<u64> {
+    let stats = rustix::fs::statvfs(path)?;
+    Ok(stats.f_bavail.saturating_mul(stats.f_frsize))
+}
 
 /// Why a stored template could not be read or prepared again.
 #[derive(Debug, thiserror::Error)]
@@ -38,6 +45,8 @@ pub enum TemplateError {
 pub struct Store {
     root: PathBuf,
     prepared: Mutex<HashMap<i64, Arc<PreparedTemplate>>>,
+    /// How a stored template is prepared again after a restart.
+    mesher: ChildLimits,
 }
 
 pub fn sha256_hex(bytes: &[u8]) -> String {
@@ -48,14 +57,34 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 }
 
 impl Store {
-    pub fn open(root: &Path) -> std::io::Result<Store> {
+    /// Opens the data directory at `root`, creating its folders, and
+    /// removes what a previous process left in `tmp/` (staged uploads and
+    /// the tet mesher's scratch: nothing there outlives its request).
+    pub fn open(root: &Path, mesher: ChildLimits) -> std::io::Result<Store> {
         for dir in ["templates", "jobs", "priors", "tmp"] {
             std::fs::create_dir_all(root.join(dir))?;
+        }
+        for entry in std::fs::read_dir(root.join("tmp"))? {
+            let path = entry?.path();
+            let removed = if path.is_dir() {
+                std::fs::remove_dir_all(&path)
+            } else {
+                std::fs::remove_file(&path)
+            };
+            if let Err(e) = removed {
+                tracing::warn!(path = %path.display(), error = %e, "cannot remove a staging leftover");
+            }
         }
         Ok(Store {
             root: root.to_owned(),
             prepared: Mutex::new(HashMap::new()),
+            mesher,
         })
+    }
+
+    /// Where staging directories and the mesher's scratch go.
+    pub fn tmp(&self) -> PathBuf {
+        self.root.join("tmp")
     }
 
     /// An absolute path of a path relative to the data directory.
@@ -63,23 +92,26 @@ impl Store {
         self.root.join(relative)
     }
 
-    /// A fresh private directory for staging a template before its id is known.
-    pub fn staging_dir(&self) -> std::io::Result<PathBuf> {
-        Ok(tempfile::Builder::new()
+    /// A fresh private directory for staging a template before its id is
+    /// known; it is removed when dropped, unless committed.
+    pub fn staging_dir(&self) -> std::io::Result<tempfile::TempDir> {
+        tempfile::Builder::new()
             .prefix("template-")
-            .tempdir_in(self.root.join("tmp"))?
-            .keep())
+            .tempdir_in(self.tmp())
     }
 
-    /// Moves a staged template directory to `templates/<id>`; returns its relative path.
-    pub fn commit_template(&self, staged: &Path, id: i64) -> std::io::Result<String> {
+    /// Moves a staged template directory to `templates/<id>`; returns its
+    /// relative path. On failure the staged files are removed.
+    pub fn commit_template(&self, staged: tempfile::TempDir, id: i64) -> std::io::Result<String> {
         let relative = format!("templates/{id}");
         let target = self.root.join(&relative);
         if target.exists() {
             // A leftover of a crash between the rename and the commit.
             std::fs::remove_dir_all(&target)?;
         }
-        std::fs::rename(staged, &target)?;
+        std::fs::rename(staged.path(), &target)?;
+        // renamed away: nothing left for the guard to remove
+        let _ = staged.keep();
         sync_dir(&self.root.join("templates"));
         Ok(relative)
     }
@@ -147,9 +179,23 @@ impl Store {
             target_tets: t.target_tets as usize,
             seed: t.seed as u64,
         };
-        let prepared = Arc::new(prepare(&surface, None, &params, Vec::new())?);
+        let never = AtomicBool::new(false);
+        let mesher = Mesher::Child {
+            limits: &self.mesher,
+            cancel: &never,
+        };
+        let prepared = Arc::new(prepare(&surface, None, &params, mesher, Vec::new())?);
         self.cache(t.id, prepared.clone());
         Ok(prepared)
+    }
+
+    /// Removes the attempt directories of job `job` numbered below `below`
+    /// (attempts that ended, or whose worker died), and `own` too unless it
+    /// is `None`: an attempt that did not succeed keeps no files.
+    pub fn remove_attempts(&self, job: i64, below: i64, own: Option<i64>) {
+        for attempt in (1..below).chain(own) {
+            self.remove(&format!("jobs/{job}/attempt-{attempt}"));
+        }
     }
 
     /// The directory of one attempt of a job (created), relative and absolute.

@@ -314,9 +314,13 @@ async fn attempt(
         }
     }
     if lost {
+        // a newer attempt owns the job: this one's files go, not its
+        state.store.remove_attempts(job.id, 0, Some(claim.attempt));
         return None;
     }
     let end = end.unwrap_or_else(|e| FitEnd::Failed(format!("the fit's thread failed: {e}")));
+    let own = (!matches!(end, FitEnd::Done { .. })).then_some(claim.attempt);
+    state.store.remove_attempts(job.id, claim.attempt, own);
     Some(match end {
         FitEnd::Done { files } => Outcome::Succeeded {
             dir: relative,

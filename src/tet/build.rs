@@ -65,11 +65,14 @@ const RETRIES: usize = 4;
 const CALIBRATION_ROUNDS: usize = 6;
 /// Full builds (with sliver handling) while the count is off by more than 10%.
 const FULL_BUILDS: usize = 3;
+/// How far TetGen's copy of a sample is moved, × its spacing
+/// ([`carved_delaunay`]).
+const PERTURBATION: f64 = 1e-9;
 
 /// TetGen is not thread-safe (tritet's documentation): one call at a time.
 static TETGEN: Mutex<()> = Mutex::new(());
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TetParams {
     pub target_tets: usize,
     pub seed: u64,
@@ -85,7 +88,7 @@ impl Default for TetParams {
 }
 
 /// What the builder did, for `report.json`.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BuildReport {
     /// Bulk spacing `a` in units of the surface's bounding-box diagonal.
     pub spacing: f64,
@@ -109,7 +112,7 @@ impl BuildReport {
     }
 }
 
-#[derive(Debug, Error)]
+#[derive(Debug, Error, serde::Serialize, serde::Deserialize)]
 pub enum BuildError {
     #[error("the surface is empty or flat: it encloses no volume")]
     NoVolume,
@@ -502,9 +505,25 @@ impl<'a> InsideCache<'a> {
 
 /// Delaunay tetrahedralisation of the samples, keeping the tets whose
 /// centroid is inside the surface.
+///
+/// TetGen sees each sample moved by [`PERTURBATION`] of its spacing in a
+/// fixed pseudo-random direction; the tets join the samples where they are.
+/// Exactly symmetric point sets (the samples of an octahedron, a cube or a
+/// lone tetrahedron: cospherical and coplanar points on the lattice) made
+/// TetGen's predicates fail an assertion and abort the process; the moved
+/// copies are in general position, and where the samples were not
+/// degenerate the tets are the same.
 fn carved_delaunay(inside: &InsideCache, samples: &[Sample]) -> Result<TetMesh, BuildError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(0x7e7_6e4);
+    let moved: Vec<Vec3> = samples
+        .iter()
+        .map(|s| {
+            let direction = Vec3::from_fn(|_, _| rng.random_range(-1.0..1.0));
+            s.position + direction * (PERTURBATION * s.spacing)
+        })
+        .collect();
+    let tets = delaunay(&moved)?;
     let points: Vec<Vec3> = samples.iter().map(|s| s.position).collect();
-    let tets = delaunay(&points)?;
     let mut mesh = TetMesh {
         vertices: points,
         tets,

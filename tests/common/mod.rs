@@ -5,7 +5,7 @@ use fauna::annotations::{AnnotatedImage, Annotations, Click, ClickTarget};
 use fauna::fit::{fit, FitJob, FitParams, FitResult, Mode};
 use fauna::mesh::io::{read_mesh, ReadOptions};
 use fauna::mesh::SurfaceMesh;
-use fauna::prepare::{prepare, PrepareParams, PreparedTemplate};
+use fauna::prepare::{prepare, Mesher, PrepareParams, PreparedTemplate};
 use fauna::solve::admm::AdmmSolver;
 use fauna::synth::views::look_at;
 use fauna::synth::{generate, SynthDataset, SynthParams};
@@ -209,7 +209,7 @@ pub fn synthetic(target_tets: usize) -> (SynthDataset, PreparedTemplate) {
         target_tets,
         ..PrepareParams::default()
     };
-    let template = prepare(&data.template.mesh, None, &params, Vec::new()).unwrap();
+    let template = prepare(&data.template.mesh, None, &params, Mesher::InProcess, Vec::new()).unwrap();
     (data, template)
 }
 

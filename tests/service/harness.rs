@@ -55,6 +55,8 @@ impl TestServer {
         );
         config.lease = Duration::from_secs(3);
         config.reap_interval = Duration::from_millis(500);
+        // the server runs in this test's process: its mesher is fauna's binary
+        config.mesher.exe = PathBuf::from(env!("CARGO_BIN_EXE_fauna"));
         edit(&mut config);
         let server = service::start(config).await.unwrap();
         let api = Api::new(&format!("http://{}", server.addr));

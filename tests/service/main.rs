@@ -6,6 +6,7 @@
 
 #[path = "../common/mod.rs"]
 mod common;
+mod hardening;
 mod harness;
 
 use common::spawn_server;

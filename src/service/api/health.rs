@@ -3,9 +3,11 @@
 use super::AppStateRef;
 use crate::service::db::jobs;
 use crate::service::error::{ApiError, ApiResult};
+use crate::service::store::free_bytes;
 use axum::http::{header, StatusCode};
 use axum::response::IntoResponse;
 use serde::Serialize;
+use serde_json::json;
 
 /// The API description, `openapi.yaml` at the repository root.
 pub const OPENAPI: &str = include_str!("../../../openapi.yaml");
@@ -20,12 +22,27 @@ pub async fn healthz() -> axum::Json<Status> {
     axum::Json(Status { status: "ok" })
 }
 
+/// Below this many free bytes on the disk of the data directory or of the
+/// database the server is not ready: its writes would fail.
+pub const MIN_FREE_BYTES: u64 = 16 << 20;
+
 pub async fn readyz(state: AppStateRef) -> ApiResult<axum::Json<Status>> {
-    state
-        .db
-        .ready()
-        .await
-        .map_err(|e| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "not_ready", e.to_string()))?;
+    let not_ready = |message: String| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "not_ready", message);
+    state.db.ready().await.map_err(|e| not_ready(e.to_string()))?;
+    let db_dir = match state.config.db.parent() {
+        Some(dir) if !dir.as_os_str().is_empty() => dir,
+        _ => std::path::Path::new("."),
+    };
+    for (what, dir) in [("data directory", state.config.data_dir.as_path()), ("database", db_dir)] {
+        let free = free_bytes(dir)?;
+        if free < MIN_FREE_BYTES {
+            return Err(not_ready(format!(
+                "the {what}'s disk ({}) has {free} bytes free, under the {MIN_FREE_BYTES} that writes need",
+                dir.display()
+            ))
+            .details(json!({ "reason": "disk_full", "path": dir, "free_bytes": free })));
+        }
+    }
     Ok(axum::Json(Status { status: "ready" }))
 }
 

@@ -3,18 +3,25 @@
 use super::{blocking, file_response, AppStateRef, Page, PageOf, Path, Query, Timestamp};
 use crate::fsutil::write_atomic;
 use crate::mesh::io::{glb_bytes, GlbExtras, MeshError, MeshErrorKind, MeshFormat, ReadOptions};
-use crate::prepare::{prepare_template, MeshSource, PrepareError, PrepareParams, PreparedTemplate};
+use crate::prepare::{
+    prepare_template, MeshSource, Mesher, PrepareError, PrepareParams, PreparedTemplate,
+};
+use crate::service::state::AppState;
 use crate::service::db::templates::{self, TemplateRow};
 use crate::service::db::NotDeleted;
 use crate::service::error::{ApiError, ApiResult};
-use crate::service::store::{sha256_hex, Store};
+use crate::service::store::sha256_hex;
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Multipart, Request};
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+
+/// Retry-After of a 503 `busy` upload, seconds.
+const PREPARE_RETRY_SECS: u32 = 5;
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -207,8 +214,9 @@ async fn upload(
     Ok((upload.bytes, format, upload.fields))
 }
 
-/// A template that the library refused to prepare, as an API error.
-fn refused(e: PrepareError, format: MeshFormat, limit: usize) -> ApiError {
+/// A template that the library refused to prepare, as an API error;
+/// `name` is the upload's.
+fn refused(e: PrepareError, name: &str, format: MeshFormat, limit: usize) -> ApiError {
     match e {
         PrepareError::TargetTets(_) => ApiError::invalid("invalid_field", e.to_string())
             .details(json!({ "field": "target_tets" })),
@@ -222,50 +230,86 @@ fn refused(e: PrepareError, format: MeshFormat, limit: usize) -> ApiError {
         }
         PrepareError::NonManifold(count) => ApiError::invalid("invalid_mesh", e.to_string())
             .details(json!({ "non_manifold_edges": count })),
+        PrepareError::Aborted { .. } => ApiError::invalid(
+            "mesh_not_tetrahedralisable",
+            format!("the mesh {name:?} cannot be tetrahedralised: {e}"),
+        )
+        .details(json!({ "name": name })),
+        PrepareError::MemoryLimit(_) | PrepareError::TimeLimit(_) => ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "mesh_limit",
+            format!("the mesh {name:?} was not tetrahedralised: {e}; ask for fewer target_tets"),
+        )
+        .details(json!({ "name": name })),
+        PrepareError::Cancelled => ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "cancelled", e.to_string()),
+        // a full disk is a 507, anything else the server's fault
+        PrepareError::Child(source) | PrepareError::Write { source, .. } => source.into(),
         e => ApiError::invalid("invalid_mesh", e.to_string()),
     }
 }
 
-/// A prepared upload in a staging directory: the mesh as sent, its GLB and
-/// the prepared files, until its row is committed.
+/// A prepared upload in a staging directory (removed when dropped): the
+/// mesh as sent, its GLB and the prepared files, until its row is committed.
 struct Staged {
-    dir: std::path::PathBuf,
+    dir: tempfile::TempDir,
     mesh_file: String,
     sha256: String,
     report: String,
     prepared: Arc<PreparedTemplate>,
 }
 
-/// Prepares `bytes` ([`prepare_template`], the CLI's way too) and stages it.
-fn stage(
-    store: &Store,
-    bytes: &[u8],
+/// What one upload asks to prepare.
+struct Preparation {
+    bytes: Bytes,
     format: MeshFormat,
-    params: &PrepareParams,
-    limit: usize,
-) -> ApiResult<Staged> {
+    params: PrepareParams,
+    name: String,
+}
+
+/// Prepares an upload ([`prepare_template`], the CLI's way too; TetGen in a
+/// child process, stopped by `cancel`) and stages it.
+fn stage(state: &AppState, job: &Preparation, cancel: &AtomicBool) -> ApiResult<Staged> {
+    let limit = state.config.max_upload_bytes;
     let read = ReadOptions {
         max_bytes: limit as u64,
         keep_largest_component: false,
     };
-    let prepared = prepare_template(MeshSource::Bytes { bytes, format }, &read, None, params)
-        .map_err(|e| refused(e, format, limit))?;
-    let dir = store.staging_dir()?;
-    let mesh_file = format!("mesh.{}", format.extension());
-    write_atomic(&dir.join(&mesh_file), bytes)?;
+    let mesher = Mesher::Child {
+        limits: &state.config.mesher,
+        cancel,
+    };
+    let source = MeshSource::Bytes {
+        bytes: &job.bytes,
+        format: job.format,
+    };
+    let prepared = prepare_template(source, &read, None, &job.params, mesher)
+        .map_err(|e| refused(e, &job.name, job.format, limit))?;
+    let dir = state.store.staging_dir()?;
+    let mesh_file = format!("mesh.{}", job.format.extension());
+    write_atomic(&dir.path().join(&mesh_file), &job.bytes)?;
     let glb = glb_bytes(&prepared.surface, &GlbExtras::default())
         .map_err(|e| ApiError::internal(e.to_string()))?;
-    write_atomic(&dir.join("mesh.glb"), &glb)?;
+    write_atomic(&dir.path().join("mesh.glb"), &glb)?;
     prepared
-        .write(&dir)
-        .map_err(|e| ApiError::internal(e.to_string()))?;
+        .write(dir.path())
+        .map_err(|e| refused(e, &job.name, job.format, limit))?;
     Ok(Staged {
         dir,
         mesh_file,
-        sha256: sha256_hex(bytes),
+        sha256: sha256_hex(&job.bytes),
         report: serde_json::to_string(&prepared.report).map_err(ApiError::internal)?,
         prepared: Arc::new(prepared),
     })
+}
+
+/// Sets its flag when dropped: the request's future is gone (it timed out,
+/// or its client went away), so the work it started stops.
+struct CancelOnDrop(Arc<AtomicBool>);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
 }
 
 pub async fn create(
@@ -283,23 +327,49 @@ pub async fn create(
             .map_or(defaults.target_tets, |n| n as usize),
         seed: fields.seed.unwrap_or(defaults.seed),
     };
-    params.validate().map_err(|e| refused(e, format, limit))?;
     let name = fields.name.unwrap_or_else(|| "template".into());
+    params
+        .validate()
+        .map_err(|e| refused(e, &name, format, limit))?;
     if name.trim().is_empty() || name.len() > 200 {
         return Err(
             ApiError::invalid("invalid_field", "name must be 1 to 200 characters")
                 .details(json!({ "field": "name" })),
         );
     }
+    // held by the work, not the request: a prepare left by its client
+    // still counts until its child is gone
+    let permit = state.prepares.clone().try_acquire_owned().map_err(|_| {
+        ApiError::busy(
+            format!(
+                "{} uploads are being prepared, the most this server prepares at once",
+                state.config.max_concurrent_prepares
+            ),
+            PREPARE_RETRY_SECS,
+        )
+    })?;
+    let cancel = Arc::new(AtomicBool::new(false));
+    let _stop = CancelOnDrop(cancel.clone());
     let st = state.0.clone();
-    let staged = blocking(move || stage(&st.store, &bytes, format, &params, limit)).await??;
+    let job = Preparation {
+        bytes,
+        format,
+        params,
+        name,
+    };
+    let (staged, job) = blocking(move || {
+        let _permit = permit;
+        (stage(&st, &job, &cancel), job)
+    })
+    .await?;
     let Staged {
         dir,
         mesh_file,
         sha256: sha,
         report,
         prepared,
-    } = staged;
+    } = staged?;
+    let Preparation { name, params, .. } = job;
     let target_tets = params.target_tets;
     let r = &prepared.report;
     let mut row = TemplateRow {
@@ -321,13 +391,7 @@ pub async fn create(
     };
     let mut tx = state.db.write().await?;
     let id = templates::insert(&mut tx, &row).await?;
-    let relative = match state.store.commit_template(&dir, id) {
-        Ok(r) => r,
-        Err(e) => {
-            let _ = std::fs::remove_dir_all(&dir);
-            return Err(e.into());
-        }
-    };
+    let relative = state.store.commit_template(dir, id)?;
     templates::set_dir(&mut tx, id, &relative).await?;
     tx.commit().await?;
     state.store.cache(id, prepared);

@@ -24,7 +24,7 @@ use sqlx::migrate::{Migration, MigrationSource, MigrationType, Migrator};
 use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteRow, SqliteSynchronous,
 };
-use sqlx::{Row, Sqlite, SqliteConnection, SqlitePool, Transaction};
+use sqlx::{Connection, Row, Sqlite, SqliteConnection, SqlitePool, Transaction};
 use std::borrow::Cow;
 use std::collections::HashMap;
 use std::fmt::Display;
@@ -139,6 +139,18 @@ impl Db {
         let write = SqlitePoolOptions::new()
             .max_connections(1)
             .acquire_timeout(Duration::from_secs(30))
+            // A COMMIT that failed (a full disk: SQLite may have rolled the
+            // transaction back itself, so sqlx's ROLLBACK fails too) leaves
+            // sqlx counting an open transaction on the connection, and every
+            // later BEGIN fails. Such a connection is closed when released
+            // (after the queued ROLLBACK: the ping runs behind it), and the
+            // pool opens a fresh one.
+            .after_release(|conn, _| {
+                Box::pin(async move {
+                    conn.ping().await?;
+                    Ok(!conn.is_in_transaction())
+                })
+            })
             .connect_with(options.clone())
             .await?;
         Migrator::new(Embedded)

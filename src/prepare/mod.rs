@@ -1,6 +1,9 @@
 //! Template preparation (§3.1): normalise the surface, build (or take) the
 //! auxiliary tet mesh, embed the surface by MLS, and check the result.
 
+pub mod isolated;
+
+pub use isolated::{ChildLimits, Mesher};
 use crate::mesh::io::{read_mesh, read_mesh_bytes, MeshError, MeshFormat, ReadOptions};
 use crate::mesh::validate::MeshWarning;
 use crate::mesh::{Normalization, SurfaceMesh, Vec3};
@@ -62,8 +65,21 @@ pub enum PrepareError {
     Embed(#[from] EmbedError),
     #[error("the tet mesh is unusable: {0}")]
     Deform(#[from] DeformError),
-    #[error("writing {path}: {message}")]
-    Write { path: PathBuf, message: String },
+    #[error("writing {path}: {source}")]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("the tet mesher aborted ({how}){}", if detail.is_empty() { String::new() } else { format!(": {detail}") })]
+    Aborted { how: String, detail: String },
+    #[error("the tet mesher ran out of its memory limit ({} MiB)", .0 >> 20)]
+    MemoryLimit(u64),
+    #[error("the tet mesher ran out of its time limit ({0:.0} s)")]
+    TimeLimit(f64),
+    #[error("the preparation was cancelled")]
+    Cancelled,
+    #[error("the tet mesher's process failed: {0}")]
+    Child(std::io::Error),
 }
 
 /// A template ready for fitting, everything in template units.
@@ -123,6 +139,7 @@ pub fn prepare_template(
     read: &ReadOptions,
     tets: Option<TetMesh>,
     params: &PrepareParams,
+    mesher: Mesher,
 ) -> Result<PreparedTemplate, PrepareError> {
     params.validate()?;
     let loaded = match source {
@@ -135,14 +152,16 @@ pub fn prepare_template(
         }
     }
     let warnings = loaded.warnings.iter().map(|w| w.to_string()).collect();
-    prepare(&loaded.mesh, tets, params, warnings)
+    prepare(&loaded.mesh, tets, params, mesher, warnings)
 }
 
-/// Prepares `surface`; `tets` (template units) replaces the built mesh when given.
+/// Prepares `surface`; `tets` (template units) replaces the built mesh when
+/// given, else `mesher` builds it.
 pub fn prepare(
     surface: &SurfaceMesh,
     tets: Option<TetMesh>,
     params: &PrepareParams,
+    mesher: Mesher,
     warnings: Vec<String>,
 ) -> Result<PreparedTemplate, PrepareError> {
     let start = Instant::now();
@@ -151,7 +170,7 @@ pub fn prepare(
         .and_then(|b| Normalization::of_box(&b))
         .ok_or(PrepareError::Flat)?;
     let unit_surface = surface.map_positions(|p| normalization.apply(p));
-    let (unit_tets, mesher) = match tets {
+    let (unit_tets, meshing) = match tets {
         Some(t) => (
             TetMesh {
                 vertices: t.vertices.iter().map(|p| normalization.apply(p)).collect(),
@@ -159,8 +178,13 @@ pub fn prepare(
             },
             None,
         ),
-        None => build(&unit_surface, params)?,
+        None => build(&unit_surface, params, mesher)?,
     };
+    if let Mesher::Child { cancel, .. } = mesher {
+        if cancel.load(std::sync::atomic::Ordering::Relaxed) {
+            return Err(PrepareError::Cancelled);
+        }
+    }
     DeformationGradient::new(&unit_tets)?;
     let embedding = mls_embedding(&unit_surface, &unit_tets)?;
     let probe = Matrix3::new(1.3, 0.2, -0.4, -0.1, 0.7, 0.3, 0.5, -0.2, 1.1);
@@ -189,7 +213,7 @@ pub fn prepare(
         embedding_affine_error,
         embedding_mean_support: embedding.rows.iter().map(Vec::len).sum::<usize>() as f64
             / embedding.rows.len().max(1) as f64,
-        mesher,
+        mesher: meshing,
         warnings,
         seconds: start.elapsed().as_secs_f64(),
     };
@@ -214,15 +238,19 @@ pub fn prepare(
 fn build(
     unit_surface: &SurfaceMesh,
     params: &PrepareParams,
+    mesher: Mesher,
 ) -> Result<(TetMesh, Option<serde_json::Value>), PrepareError> {
     use crate::tet::build::{build_tet_mesh, TetParams};
-    let (mesh, report) = build_tet_mesh(
-        unit_surface,
-        &TetParams {
-            target_tets: params.target_tets,
-            seed: params.seed,
-        },
-    )?;
+    let params = TetParams {
+        target_tets: params.target_tets,
+        seed: params.seed,
+    };
+    let (mesh, report) = match mesher {
+        Mesher::InProcess => build_tet_mesh(unit_surface, &params)?,
+        Mesher::Child { limits, cancel } => {
+            isolated::build_in_child(unit_surface, params, limits, cancel)?
+        }
+    };
     Ok((mesh, serde_json::to_value(report).ok()))
 }
 
@@ -230,6 +258,7 @@ fn build(
 fn build(
     _: &SurfaceMesh,
     _: &PrepareParams,
+    _: Mesher,
 ) -> Result<(TetMesh, Option<serde_json::Value>), PrepareError> {
     Err(PrepareError::NoMesher)
 }
@@ -245,12 +274,12 @@ impl PreparedTemplate {
         let mut written = Vec::new();
         for (name, json) in files {
             let path = dir.join(name);
-            let fail = |message: String| PrepareError::Write {
+            let fail = |source: std::io::Error| PrepareError::Write {
                 path: path.clone(),
-                message,
+                source,
             };
-            let json = json.map_err(|e| fail(e.to_string()))?;
-            crate::fsutil::write_atomic(&path, json.as_bytes()).map_err(|e| fail(e.to_string()))?;
+            let json = json.map_err(|e| fail(e.into()))?;
+            crate::fsutil::write_atomic(&path, json.as_bytes()).map_err(fail)?;
             written.push(path);
         }
         Ok(written)

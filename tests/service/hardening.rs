@@ -1,0 +1,312 @@
+//! What a hostile or careless client must not do to the server (issue 19):
+//! abort the tet mesher, leave work running after its request, hold every
+//! core with uploads, break writes for good with a full disk, or leave
+//! files behind.
+
+use crate::harness::*;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// The largest template an upload may ask for: the synthetic animal at it
+/// takes a minute or more to prepare.
+const SLOW_TETS: u32 = 200_000;
+
+fn solid(vertices: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<u8> {
+    let mut obj = String::new();
+    for v in vertices {
+        obj += &format!("v {} {} {}\n", v[0], v[1], v[2]);
+    }
+    for f in faces {
+        obj += &format!("f {} {} {}\n", f[0] + 1, f[1] + 1, f[2] + 1);
+    }
+    obj.into_bytes()
+}
+
+fn octahedron() -> Vec<u8> {
+    solid(
+        &[
+            [1.0, 0.0, 0.0],
+            [-1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, -1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [0.0, 0.0, -1.0],
+        ],
+        &[
+            [0, 2, 4],
+            [2, 1, 4],
+            [1, 3, 4],
+            [3, 0, 4],
+            [2, 0, 5],
+            [1, 2, 5],
+            [3, 1, 5],
+            [0, 3, 5],
+        ],
+    )
+}
+
+fn tetrahedron() -> Vec<u8> {
+    solid(
+        &[[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        &[[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+    )
+}
+
+fn cube() -> Vec<u8> {
+    let v: Vec<[f64; 3]> = (0..8)
+        .map(|i| [(i & 1) as f64, ((i >> 1) & 1) as f64, ((i >> 2) & 1) as f64])
+        .collect();
+    solid(
+        &v,
+        &[
+            [0, 2, 3],
+            [0, 3, 1],
+            [4, 5, 7],
+            [4, 7, 6],
+            [0, 1, 5],
+            [0, 5, 4],
+            [1, 3, 7],
+            [1, 7, 5],
+            [3, 2, 6],
+            [3, 6, 7],
+            [2, 0, 4],
+            [2, 4, 6],
+        ],
+    )
+}
+
+async fn upload(api: &Api, obj: Vec<u8>, name: &str, target_tets: u32) -> fauna::service::client::Reply {
+    api.send(
+        Method::POST,
+        &format!("/v1/templates?name={name}&target_tets={target_tets}"),
+        &[("content-type", "model/obj")],
+        obj,
+    )
+    .await
+}
+
+/// What is left in the data directory's `tmp/`.
+fn leftovers(data: &Path) -> Vec<PathBuf> {
+    std::fs::read_dir(data.join("tmp"))
+        .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).collect())
+        .unwrap_or_default()
+}
+
+/// Mesher processes working under `data`.
+fn meshers_under(data: &Path) -> usize {
+    let needle = data.to_string_lossy().into_owned();
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| std::fs::read(e.ok()?.path().join("cmdline")).ok())
+        .map(|c| String::from_utf8_lossy(&c).replace('\0', " "))
+        .filter(|c| c.contains(fauna::prepare::isolated::CHILD_VERB) && c.contains(&needle))
+        .count()
+}
+
+/// Waits until no mesher runs under `data` and its `tmp/` is empty.
+async fn settles(data: &Path) -> bool {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < deadline {
+        if meshers_under(data) == 0 && leftovers(data).is_empty() {
+            return true;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    false
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn small_solids_prepare_and_leftovers_are_swept_at_start() {
+    let mut server = TestServer::start(|config| {
+        // what a crashed process left in tmp/
+        let tmp = config.data_dir.join("tmp");
+        std::fs::create_dir_all(tmp.join("template-crashed/photos")).unwrap();
+        std::fs::write(tmp.join("template-crashed/mesh.obj"), b"v 0 0 0\n").unwrap();
+        std::fs::create_dir_all(tmp.join("tets-crashed")).unwrap();
+    })
+    .await;
+    let data = server.dir.path().join("data");
+    assert!(leftovers(&data).is_empty(), "{:?}", leftovers(&data));
+    let api = server.api.clone();
+    // each of these aborted TetGen (and the server with it) before
+    for (name, obj, target) in [
+        ("octahedron", octahedron(), 100),
+        ("tetrahedron", tetrahedron(), 50),
+        ("tetrahedron", tetrahedron(), 300),
+        ("cube", cube(), 50),
+    ] {
+        let r = upload(&api, obj, name, target).await;
+        assert_eq!(r.status, 201, "{name} at {target}: {}", String::from_utf8_lossy(&r.body));
+        let t = r.json();
+        assert!(t["tets"].as_i64().unwrap() > 0, "{t}");
+        assert!(t["report"]["max_rest_condition"].as_f64().unwrap() <= 15.0, "{t}");
+    }
+    assert_eq!(api.get("/healthz").await.status, 200);
+    assert!(settles(&data).await, "{:?}", leftovers(&data));
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_prepare_over_its_time_limit_is_stopped_and_leaves_nothing() {
+    let mut server = TestServer::start(|config| {
+        config.mesher.wall = Some(Duration::from_secs(1));
+    })
+    .await;
+    let data = server.dir.path().join("data");
+    let api = server.api.clone();
+    let started = Instant::now();
+    let r = upload(&api, synth().1.clone(), "slow", SLOW_TETS).await;
+    assert_eq!(
+        (r.status, r.json()["error"]["code"].clone()),
+        (503, json!("mesh_limit")),
+        "{}",
+        String::from_utf8_lossy(&r.body)
+    );
+    assert!(r.json()["error"]["message"].as_str().unwrap().contains("\"slow\""));
+    assert!(started.elapsed() < Duration::from_secs(20));
+    assert!(settles(&data).await, "{:?}", leftovers(&data));
+    // and the server goes on
+    let r = upload(&api, octahedron(), "after", 100).await;
+    assert_eq!(r.status, 201);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_prepare_over_its_memory_limit_is_an_error_not_a_crash() {
+    let mut server = TestServer::start(|config| {
+        config.mesher.memory_bytes = Some(64 << 20);
+    })
+    .await;
+    let data = server.dir.path().join("data");
+    let api = server.api.clone();
+    let r = upload(&api, synth().1.clone(), "big", SLOW_TETS).await;
+    assert_eq!(
+        (r.status, r.json()["error"]["code"].clone()),
+        (503, json!("mesh_limit")),
+        "{}",
+        String::from_utf8_lossy(&r.body)
+    );
+    assert!(settles(&data).await, "{:?}", leftovers(&data));
+    assert_eq!(upload(&api, cube(), "after", 50).await.status, 201);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_timed_out_upload_kills_its_mesher_and_uploads_beyond_the_limit_are_busy() {
+    let mut server = TestServer::start(|config| {
+        config.request_timeout = Duration::from_secs(2);
+        config.max_concurrent_prepares = 1;
+    })
+    .await;
+    let data = server.dir.path().join("data");
+    let api = server.api.clone();
+    let slow = {
+        let api = api.clone();
+        tokio::spawn(async move { upload(&api, synth().1.clone(), "slow", SLOW_TETS).await })
+    };
+    // the slow one holds the only permit
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while meshers_under(&data) == 0 && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let r = upload(&api, cube(), "second", 50).await;
+    assert_eq!(
+        (r.status, r.json()["error"]["code"].clone()),
+        (503, json!("busy")),
+        "{}",
+        String::from_utf8_lossy(&r.body)
+    );
+    assert_eq!(r.header("retry-after"), Some("5"));
+    let r = slow.await.unwrap();
+    assert_eq!(
+        (r.status, r.json()["error"]["code"].clone()),
+        (503, json!("timeout"))
+    );
+    // the request's end stopped its work: no mesher, no staging files
+    assert!(settles(&data).await, "{:?}", leftovers(&data));
+    assert_eq!(upload(&api, cube(), "third", 50).await.status, 201);
+    server.stop().await;
+}
+
+/// Mounts a tmpfs of `megabytes` at `dir` (root only: `None` otherwise).
+fn small_disk(dir: &Path, megabytes: u32) -> Option<TmpfsMount> {
+    let ok = std::process::Command::new("mount")
+        .args(["-t", "tmpfs", "-o", &format!("size={megabytes}m"), "tmpfs"])
+        .arg(dir)
+        .status()
+        .is_ok_and(|s| s.success());
+    ok.then(|| TmpfsMount(dir.to_owned()))
+}
+
+struct TmpfsMount(PathBuf);
+
+impl Drop for TmpfsMount {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg("-l").arg(&self.0).status();
+    }
+}
+
+/// Fills the file system of `dir` with one file; returns its path.
+fn fill(dir: &Path) -> PathBuf {
+    use std::io::Write;
+    let path = dir.join("filler");
+    let mut f = std::fs::File::create(&path).unwrap();
+    let block = vec![0u8; 1 << 16];
+    while f.write_all(&block).is_ok() {}
+    let _ = f.sync_all();
+    path
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_disk_fails_writes_cleanly_and_they_succeed_once_space_is_back() {
+    let mount = tempfile::tempdir().unwrap();
+    let Some(_disk) = small_disk(mount.path(), 48) else {
+        eprintln!("skipped: cannot mount a tmpfs here (needs root)");
+        return;
+    };
+    let root = mount.path().to_owned();
+    let mut server = TestServer::start(|config| {
+        config.db = root.join("fauna.db");
+        config.data_dir = root.join("data");
+    })
+    .await;
+    let api = server.api.clone();
+    let tid = api.upload_template("quad", TARGET_TETS).await["id"].as_i64().unwrap();
+    assert_eq!(api.get("/readyz").await.status, 200);
+    let filler = fill(&root);
+
+    let r = api.get("/readyz").await;
+    assert_eq!(r.status, 503);
+    assert_eq!(r.json()["error"]["details"]["reason"], "disk_full");
+    let all: Vec<usize> = (0..5).collect();
+    let mut refused = 0;
+    for _ in 0..20 {
+        let r = api
+            .post(&format!("/v1/templates/{tid}/annotations"), &annotations(&all))
+            .await;
+        match r.status {
+            201 => {}
+            507 => {
+                assert_eq!(r.json()["error"]["code"], "storage_full");
+                refused += 1;
+            }
+            other => panic!("{other}: {}", String::from_utf8_lossy(&r.body)),
+        }
+    }
+    assert!(refused > 0, "no write failed on the full disk");
+    let r = upload(&api, cube(), "full", 50).await;
+    assert_eq!(r.status, 507, "{}", String::from_utf8_lossy(&r.body));
+
+    std::fs::remove_file(filler).unwrap();
+    assert_eq!(api.get("/readyz").await.status, 200);
+    for _ in 0..3 {
+        let r = api
+            .post(&format!("/v1/templates/{tid}/annotations"), &annotations(&[0]))
+            .await;
+        assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
+    }
+    assert_eq!(upload(&api, cube(), "after", 50).await.status, 201);
+    assert!(leftovers(&root.join("data")).is_empty());
+    server.stop().await;
+}
