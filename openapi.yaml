@@ -67,7 +67,7 @@ paths:
           description: The OpenAPI document.
           content:
             application/yaml:
-              schema: { type: string }
+              schema: { type: object, required: [openapi, info, paths, components] }
   /:
     get:
       tags: [ui]
@@ -117,13 +117,17 @@ paths:
         model/gltf+json, model/ply, model/off, or application/octet-stream
         with `format`; sniffed when neither says) or the `mesh` file part of
         a multipart/form-data body whose other parts are the query's fields.
-        Meshes with non-manifold edges are refused.
+        `format` wins over the Content-Type. Without either, the format is
+        told from the first bytes (GLB, glTF, PLY, OFF or OBJ), or the upload
+        is 422 `invalid_format`. Bytes that are not a mesh of their format
+        (docs/design.md §2), or one with non-manifold edges, are 422
+        `invalid_mesh`: a schema cannot say which bytes are a mesh.
       parameters:
-        - { name: name, in: query, schema: { type: string } }
+        - { name: name, in: query, schema: { $ref: "#/components/schemas/Label" } }
         - { name: species, in: query, schema: { type: string } }
-        - { name: target_tets, in: query, schema: { type: integer, minimum: 50, maximum: 200000, default: 1500 } }
-        - { name: seed, in: query, schema: { type: integer, minimum: 0, default: 1 } }
-        - { name: format, in: query, schema: { type: string, enum: [obj, off, ply, gltf, glb] } }
+        - { name: target_tets, in: query, schema: { $ref: "#/components/schemas/TargetTets" } }
+        - { name: seed, in: query, schema: { $ref: "#/components/schemas/Seed" } }
+        - { name: format, in: query, schema: { $ref: "#/components/schemas/MeshFormat" } }
       requestBody:
         required: true
         content:
@@ -137,13 +141,14 @@ paths:
             schema:
               type: object
               required: [mesh]
+              additionalProperties: false
               properties:
-                mesh: { type: string, format: binary }
-                name: { type: string }
+                mesh: { type: string, format: binary, description: "Its format: `format`, else the part's Content-Type, else its file name's extension, else sniffed." }
+                name: { $ref: "#/components/schemas/Label" }
                 species: { type: string }
-                target_tets: { type: integer }
-                seed: { type: integer }
-                format: { type: string }
+                target_tets: { $ref: "#/components/schemas/TargetTets" }
+                seed: { $ref: "#/components/schemas/Seed" }
+                format: { $ref: "#/components/schemas/MeshFormat" }
       responses:
         "201":
           description: The prepared template.
@@ -266,7 +271,7 @@ paths:
   /v1/templates/{id}/annotations/{set_id}:
     parameters:
       - $ref: "#/components/parameters/id"
-      - { name: set_id, in: path, required: true, schema: { type: integer } }
+      - { name: set_id, in: path, required: true, schema: { type: integer, format: int64 } }
     get:
       tags: [annotations]
       summary: One annotation set with its annotations.
@@ -282,7 +287,7 @@ paths:
   /v1/templates/{id}/annotations/{set_id}/photos/{image_id}:
     parameters:
       - $ref: "#/components/parameters/id"
-      - { name: set_id, in: path, required: true, schema: { type: integer } }
+      - { name: set_id, in: path, required: true, schema: { type: integer, format: int64 } }
       - { name: image_id, in: path, required: true, description: An image id of the set's annotations., schema: { type: string } }
     post:
       tags: [annotations]
@@ -326,7 +331,7 @@ paths:
       summary: List jobs.
       parameters:
         - { name: status, in: query, schema: { $ref: "#/components/schemas/JobStatus" } }
-        - { name: template_id, in: query, schema: { type: integer } }
+        - { name: template_id, in: query, schema: { type: integer, format: int64 } }
         - $ref: "#/components/parameters/limit"
         - $ref: "#/components/parameters/after"
       responses:
@@ -419,11 +424,11 @@ paths:
       - name: Last-Event-ID
         in: header
         description: Resume after this event sequence number.
-        schema: { type: integer }
+        schema: { type: integer, format: int64 }
       - name: after
         in: query
         description: Like Last-Event-ID, for clients that cannot set headers.
-        schema: { type: integer }
+        schema: { type: integer, format: int64 }
     get:
       tags: [jobs]
       summary: Server-Sent Events of the job.
@@ -439,7 +444,7 @@ paths:
           description: The event stream.
           content:
             text/event-stream:
-              schema: { type: string }
+              schema: { $ref: "#/components/schemas/JobEvent" }
         "400": { $ref: "#/components/responses/Error" }
         "401": { $ref: "#/components/responses/Error" }
         "404": { $ref: "#/components/responses/Error" }
@@ -577,7 +582,7 @@ components:
       name: id
       in: path
       required: true
-      schema: { type: integer }
+      schema: { type: integer, format: int64 }
     limit:
       name: limit
       in: query
@@ -586,7 +591,7 @@ components:
       name: after
       in: query
       description: Items with ids above this (the previous page's next_after).
-      schema: { type: integer }
+      schema: { type: integer, format: int64 }
   headers:
     Location:
       description: The new resource.
@@ -633,6 +638,39 @@ components:
     NextAfter:
       type: [integer, "null"]
       description: The `after` of the next page, null on the last page.
+    Label:
+      type: string
+      description: The name of a template or prior, or a prior's species; not blank.
+      minLength: 1
+      maxLength: 200
+      pattern: '\S'
+    TargetTets:
+      type: integer
+      minimum: 50
+      maximum: 200000
+      default: 1500
+    Seed:
+      type: integer
+      minimum: 0
+      maximum: 18446744073709551615
+      default: 1
+    MeshFormat:
+      type: string
+      description: A mesh format (any case in requests).
+      enum: [obj, off, ply, gltf, glb]
+    ImageId:
+      type: string
+      description: >-
+        An image's id; it names the image's output files, so it has no `/`,
+        `\`, control characters, and is not `.` or `..`.
+      minLength: 1
+      maxLength: 200
+      pattern: '^[^/\\\x00-\x1f\x7f-\x9f]*$'
+      not: { enum: [".", ".."] }
+    Solver:
+      type: string
+      description: The convex solver of the bounded modes (`sdp` needs the cargo feature `sdp`).
+      enum: [admm, sdp]
     Template:
       type: object
       additionalProperties: false
@@ -672,29 +710,47 @@ components:
           items: { type: array, items: { type: integer, minimum: 0 }, minItems: 4, maxItems: 4 }
     Click:
       type: object
+      description: >-
+        A template surface point seen at pixel (x, y), origin top-left, y
+        down: a template `vertex`, or a point of a template `face` with
+        barycentric `bary` that sum to 1 (within 1e-6), none below −1e-6.
+        Ids are 0-based; a face is one of the fanned triangles
+        (docs/design.md §2).
       required: [x, y]
       properties:
-        vertex: { type: integer, minimum: 0 }
-        face: { type: integer, minimum: 0 }
+        vertex: { type: integer, minimum: 0, maximum: 4294967295 }
+        face: { type: integer, minimum: 0, maximum: 4294967295 }
         bary: { type: array, items: { type: number }, minItems: 3, maxItems: 3 }
         x: { type: number }
         y: { type: number }
+      oneOf:
+        - { required: [vertex], properties: { face: false, bary: false } }
+        - { required: [face, bary], properties: { vertex: false } }
     Annotations:
       type: object
-      description: annotations.json (docs/design.md §2).
+      description: >-
+        annotations.json (docs/design.md §2). Checked against the template:
+        image ids are unique, vertex and face ids are the template's, and
+        when an image's size is given its clicks lie in [0, width] ×
+        [0, height].
       required: [version, images]
       properties:
         version: { type: integer, const: 1 }
         images:
           type: array
+          minItems: 1
           items:
             type: object
             required: [id, clicks]
             properties:
-              id: { type: string }
-              width: { type: integer }
-              height: { type: integer }
-              clicks: { type: array, items: { $ref: "#/components/schemas/Click" } }
+              id: { $ref: "#/components/schemas/ImageId" }
+              width: { type: integer, minimum: 0, maximum: 4294967295 }
+              height: { type: integer, minimum: 0, maximum: 4294967295 }
+              clicks:
+                type: array
+                description: At least as many as a camera fit needs.
+                minItems: 6
+                items: { $ref: "#/components/schemas/Click" }
     AnnotationSet:
       type: object
       additionalProperties: false
@@ -744,7 +800,7 @@ components:
     ParamsInput:
       type: object
       additionalProperties: false
-      description: Any of the fit parameters; the rest keep `fauna fit`'s defaults.
+      description: Any of the fit parameters; the rest keep `fauna fit`'s defaults. `eta_min` is at most `eta_max`.
       properties:
         eps: { type: number, exclusiveMinimum: 0, default: 0.01 }
         lambda: { type: number, exclusiveMinimum: 0, default: 30 }
@@ -780,17 +836,57 @@ components:
       additionalProperties: false
       required: [template_id, annotation_set_id, mode]
       properties:
-        template_id: { type: integer }
-        annotation_set_id: { type: integer }
+        template_id: { type: integer, format: int64 }
+        annotation_set_id: { type: integer, format: int64, description: An annotation set of the template. }
         image_ids:
           type: array
+          minItems: 1
+          uniqueItems: true
           items: { type: string }
           description: A subset of the set's images (default all).
         mode: { $ref: "#/components/schemas/Mode" }
-        solver: { type: string, description: "The solver of the bounded modes (`sdp`; the server's default when absent)." }
+        solver:
+          $ref: "#/components/schemas/Solver"
+          description: The solver of the bounded modes (the server's default, `admm`, when absent); not with `unbounded`.
         params: { $ref: "#/components/schemas/ParamsInput" }
-        prior_id: { type: integer, description: "Needed by, and only allowed with, mode `prior`; a prior of the same template." }
+        prior_id: { type: integer, format: int64, description: "Needed by, and only allowed with, mode `prior`; a prior of the same template." }
         max_attempts: { type: integer, minimum: 1, maximum: 100, default: 3 }
+      allOf:
+        - if: { properties: { mode: { const: prior } } }
+          then: { required: [prior_id] }
+          else: { not: { required: [prior_id] } }
+        - if: { properties: { mode: { const: unbounded } } }
+          then: { not: { required: [solver] } }
+    JobEvent:
+      description: One event of a job's stream (OpenAPI 3.1 gives the schema of each event).
+      oneOf:
+        - type: object
+          required: [id, event, data]
+          properties:
+            id: { type: string, pattern: "^[0-9]+$" }
+            event: { const: state }
+            data:
+              type: string
+              contentMediaType: application/json
+              contentSchema:
+                type: object
+                additionalProperties: false
+                required: [status, attempt, error]
+                properties:
+                  status: { $ref: "#/components/schemas/JobStatus" }
+                  attempt: { type: integer, minimum: 0 }
+                  error: { type: [string, "null"] }
+        - type: object
+          required: [id, event, data]
+          properties:
+            id: { type: string, pattern: "^[0-9]+$" }
+            event: { const: progress }
+            data:
+              type: string
+              contentMediaType: application/json
+              contentSchema:
+                allOf: [{ $ref: "#/components/schemas/ProgressRecord" }]
+                required: [attempt]
     Energy:
       type: object
       required: [deform, position, stiffness, total]
@@ -838,7 +934,7 @@ components:
         annotation_set_id: { type: integer }
         image_ids: { type: [array, "null"], items: { type: string } }
         mode: { $ref: "#/components/schemas/Mode" }
-        solver: { type: string }
+        solver: { $ref: "#/components/schemas/Solver" }
         params: { $ref: "#/components/schemas/Params" }
         prior_id: { type: [integer, "null"] }
         attempt: { type: integer, minimum: 0, description: "1 for the first run; each requeue after a lost worker adds one." }
@@ -936,9 +1032,9 @@ components:
       additionalProperties: false
       required: [job_id, species, name]
       properties:
-        job_id: { type: integer }
-        species: { type: string, minLength: 1 }
-        name: { type: string, minLength: 1 }
+        job_id: { type: integer, format: int64, description: A succeeded `proposed` job. }
+        species: { $ref: "#/components/schemas/Label" }
+        name: { $ref: "#/components/schemas/Label" }
     Prior:
       type: object
       additionalProperties: false

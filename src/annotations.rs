@@ -18,6 +18,7 @@ const BARY_TOLERANCE: f64 = 1e-6;
 /// A whole `annotations.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Annotations {
+    #[serde(deserialize_with = "crate::whole::number")]
     pub version: u32,
     pub images: Vec<AnnotatedImage>,
 }
@@ -26,9 +27,17 @@ pub struct Annotations {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AnnotatedImage {
     pub id: String,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        deserialize_with = "crate::whole::option",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub width: Option<u32>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        deserialize_with = "crate::whole::option",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub height: Option<u32>,
     pub clicks: Vec<Click>,
 }
@@ -65,9 +74,17 @@ impl ClickTarget {
 /// The JSON shape of a click: exactly one of `vertex` or `face` + `bary`.
 #[derive(Serialize, Deserialize)]
 struct RawClick {
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        deserialize_with = "crate::whole::option",
+        skip_serializing_if = "Option::is_none"
+    )]
     vertex: Option<u32>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        deserialize_with = "crate::whole::option",
+        skip_serializing_if = "Option::is_none"
+    )]
     face: Option<u32>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     bary: Option<[f64; 3]>,

@@ -47,3 +47,4 @@ pub mod solve;
 pub mod spatial;
 pub mod synth;
 pub mod tet;
+mod whole;

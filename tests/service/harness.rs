@@ -119,7 +119,8 @@ pub fn spec_path(path: &str) -> Option<String> {
         .cloned()
 }
 
-fn resolve<'a>(doc: &'a Value, v: &'a Value) -> &'a Value {
+/// `v`, or what its `$ref` points to.
+pub fn resolve<'a>(doc: &'a Value, v: &'a Value) -> &'a Value {
     match v.get("$ref").and_then(Value::as_str) {
         Some(r) => doc
             .pointer(r.trim_start_matches('#'))

@@ -7,6 +7,7 @@
 #[path = "../common/mod.rs"]
 mod common;
 mod harness;
+mod schemathesis;
 
 use common::spawn_server;
 use fauna::mesh::io::{read_mesh_bytes, MeshFormat, ReadOptions};
@@ -83,18 +84,27 @@ fn openapi_and_the_web_form_state_the_librarys_limits() {
     }
     assert_eq!(p["steps"]["default"], d.steps);
     assert_eq!(p["max_iter"]["default"], d.max_iter);
-    let upload = doc["paths"]["/v1/templates"]["post"]["parameters"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|q| q["name"] == "target_tets")
-        .unwrap();
-    assert_eq!(upload["schema"]["minimum"], MIN_TARGET_TETS);
-    assert_eq!(upload["schema"]["maximum"], MAX_TARGET_TETS);
-    assert_eq!(
-        upload["schema"]["default"],
-        PrepareParams::default().target_tets
-    );
+    let upload = &doc["paths"]["/v1/templates"]["post"];
+    let query = |name: &str| {
+        let mut q = upload["parameters"].as_array().unwrap().iter();
+        resolve(doc, &q.find(|q| q["name"] == name).unwrap()["schema"])
+    };
+    let target_tets = query("target_tets");
+    assert_eq!(target_tets["minimum"], MIN_TARGET_TETS);
+    assert_eq!(target_tets["maximum"], MAX_TARGET_TETS);
+    assert_eq!(target_tets["default"], PrepareParams::default().target_tets);
+    assert_eq!(query("seed")["maximum"], u64::MAX);
+    let fields = &upload["requestBody"]["content"]["multipart/form-data"]["schema"]["properties"];
+    for field in ["name", "target_tets", "seed", "format"] {
+        assert_eq!(
+            resolve(doc, &fields[field]),
+            query(field),
+            "the form's {field} is the query's"
+        );
+    }
+    let clicks = &doc["components"]["schemas"]["Annotations"]["properties"]["images"]["items"]
+        ["properties"]["clicks"];
+    assert_eq!(clicks["minItems"], fauna::annotations::MIN_CLICKS);
     let form = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/web/ui/view-jobs.js"))
         .unwrap();
     for line in [
@@ -1492,6 +1502,60 @@ async fn a_seed_above_two_to_the_63_round_trips() {
     let id = r.json()["id"].as_i64().unwrap();
     let shown = api.get(&format!("/v1/templates/{id}")).await;
     assert_eq!(shown.json()["seed"].as_u64(), Some(u64::MAX));
+    server.stop().await;
+}
+
+/// Integers as JSON Schema reads them (`3.0` is 3; openapi.yaml's
+/// `integer`), and names of 1 to 200 characters, not bytes.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn whole_numbers_are_integers_and_names_count_characters() {
+    let mut server = TestServer::start(|_| {}).await;
+    let api = server.api.clone();
+    let tid = api.upload_template("t", TARGET_TETS).await["id"]
+        .as_i64()
+        .unwrap();
+    let mut a = annotations(&[0, 1]);
+    let vertex = a["images"][0]["clicks"][0]["vertex"].as_u64().unwrap();
+    a["version"] = json!(1.0);
+    a["images"][0]["clicks"][0]["vertex"] = json!(vertex as f64);
+    let r = api
+        .post(&format!("/v1/templates/{tid}/annotations"), &a)
+        .await;
+    assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
+    let set = r.json()["id"].as_i64().unwrap();
+    let stored = api
+        .get(&format!("/v1/templates/{tid}/annotations/{set}"))
+        .await
+        .json();
+    assert_eq!(
+        stored["annotations"]["images"][0]["clicks"][0]["vertex"],
+        json!(vertex)
+    );
+    let job = |max_attempts: Value| {
+        json!({ "template_id": tid as f64, "annotation_set_id": set, "mode": "unbounded",
+                "params": { "max_iter": 2.0 }, "max_attempts": max_attempts })
+    };
+    let queued = api.submit(&job(json!(2.0))).await;
+    assert_eq!(
+        (&queued["max_attempts"], &queued["params"]["max_iter"]),
+        (&json!(2), &json!(2))
+    );
+    for bad in [json!(2.5), json!(1e300), json!(-9.3e18)] {
+        assert_eq!(
+            code(&api.post("/v1/jobs", &job(bad)).await),
+            (422, "invalid_body".into())
+        );
+    }
+    let prior = |name: String| json!({ "job_id": 999, "species": "s", "name": name });
+    // 200 two-byte characters pass the check and find no job; 201 do not.
+    assert_eq!(
+        code(&api.post("/v1/priors", &prior("é".repeat(200))).await),
+        (404, "not_found".into())
+    );
+    assert_eq!(
+        code(&api.post("/v1/priors", &prior("é".repeat(201))).await),
+        (422, "invalid_field".into())
+    );
     server.stop().await;
 }
 

@@ -29,7 +29,9 @@ pub struct ParamsInput {
     lambda: Option<f64>,
     eta_max: Option<f64>,
     eta_min: Option<f64>,
+    #[serde(default, deserialize_with = "crate::whole::option")]
     steps: Option<usize>,
+    #[serde(default, deserialize_with = "crate::whole::option")]
     max_iter: Option<usize>,
     tolerance: Option<f64>,
     uniform_max: Option<f64>,
@@ -75,14 +77,18 @@ fn refused(e: RequestError, mode: Mode) -> ApiError {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CreateJob {
+    #[serde(deserialize_with = "crate::whole::number")]
     template_id: i64,
+    #[serde(deserialize_with = "crate::whole::number")]
     annotation_set_id: i64,
     /// A subset of the set's images (default: all).
     image_ids: Option<Vec<String>>,
     mode: String,
     solver: Option<String>,
     params: Option<ParamsInput>,
+    #[serde(default, deserialize_with = "crate::whole::option")]
     prior_id: Option<i64>,
+    #[serde(default, deserialize_with = "crate::whole::option")]
     max_attempts: Option<i64>,
 }
 

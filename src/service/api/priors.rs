@@ -14,6 +14,7 @@ use serde_json::json;
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CreatePrior {
+    #[serde(deserialize_with = "crate::whole::number")]
     job_id: i64,
     species: String,
     name: String,
@@ -56,7 +57,7 @@ impl From<PriorRow> for Prior {
 }
 
 fn check_label(field: &str, value: &str) -> ApiResult<()> {
-    if value.trim().is_empty() || value.len() > 200 {
+    if value.trim().is_empty() || value.chars().count() > 200 {
         return Err(ApiError::invalid(
             "invalid_field",
             format!("{field} must be 1 to 200 characters"),
