@@ -163,6 +163,8 @@ paths:
         "413": { $ref: "#/components/responses/Error" }
         "415": { $ref: "#/components/responses/Error" }
         "422": { $ref: "#/components/responses/Error" }
+        "503": { $ref: "#/components/responses/Error" }
+        "507": { $ref: "#/components/responses/Error" }
   /v1/templates/{id}:
     parameters:
       - $ref: "#/components/parameters/id"
@@ -189,6 +191,7 @@ paths:
         "403": { $ref: "#/components/responses/Error" }
         "404": { $ref: "#/components/responses/Error" }
         "409": { $ref: "#/components/responses/Error" }
+        "507": { $ref: "#/components/responses/Error" }
   /v1/templates/{id}/mesh.glb:
     parameters:
       - $ref: "#/components/parameters/id"
@@ -268,6 +271,7 @@ paths:
           content:
             application/json:
               schema: { $ref: "#/components/schemas/Error" }
+        "507": { $ref: "#/components/responses/Error" }
   /v1/templates/{id}/annotations/{set_id}:
     parameters:
       - $ref: "#/components/parameters/id"
@@ -311,6 +315,7 @@ paths:
         "413": { $ref: "#/components/responses/Error" }
         "415": { $ref: "#/components/responses/Error" }
         "422": { $ref: "#/components/responses/Error" }
+        "507": { $ref: "#/components/responses/Error" }
     get:
       tags: [annotations]
       summary: The stored photo of one image (its Content-Type as uploaded).
@@ -365,6 +370,7 @@ paths:
         "413": { $ref: "#/components/responses/Error" }
         "415": { $ref: "#/components/responses/Error" }
         "422": { $ref: "#/components/responses/Error" }
+        "507": { $ref: "#/components/responses/Error" }
   /v1/jobs/{id}:
     parameters:
       - $ref: "#/components/parameters/id"
@@ -403,6 +409,7 @@ paths:
         "403": { $ref: "#/components/responses/Error" }
         "404": { $ref: "#/components/responses/Error" }
         "409": { $ref: "#/components/responses/Error" }
+        "507": { $ref: "#/components/responses/Error" }
   /v1/jobs/{id}/progress:
     parameters:
       - $ref: "#/components/parameters/id"
@@ -531,6 +538,7 @@ paths:
         "409": { $ref: "#/components/responses/Error" }
         "415": { $ref: "#/components/responses/Error" }
         "422": { $ref: "#/components/responses/Error" }
+        "507": { $ref: "#/components/responses/Error" }
   /v1/priors/{id}:
     parameters:
       - $ref: "#/components/parameters/id"
@@ -556,6 +564,7 @@ paths:
         "403": { $ref: "#/components/responses/Error" }
         "404": { $ref: "#/components/responses/Error" }
         "409": { $ref: "#/components/responses/Error" }
+        "507": { $ref: "#/components/responses/Error" }
   /v1/priors/{id}/stiffness.json:
     parameters:
       - $ref: "#/components/parameters/id"
@@ -608,7 +617,12 @@ components:
         missing_mesh, invalid_annotations, invalid_photo, annotation_set_mismatch,
         invalid_image_ids, duplicate_image_ids, invalid_mode, invalid_solver, solver_unavailable,
         invalid_params, missing_prior, unexpected_prior, prior_mismatch,
-        not_a_proposed_job; 500 internal; 503 timeout, not_ready.
+        not_a_proposed_job, mesh_not_tetrahedralisable; 500 internal; 503
+        timeout, not_ready (details.reason "disk_full" when the disk is
+        nearly full), busy (with Retry-After: as many uploads as the server
+        prepares at once are being prepared), mesh_limit (the tet mesher
+        went over its time or memory limit), cancelled; 507 storage_full
+        (the disk is full: nothing was stored, retry once space is freed).
       content:
         application/json:
           schema: { $ref: "#/components/schemas/Error" }

@@ -5,7 +5,8 @@
 mod common;
 
 use fauna::mesh::{SurfaceMesh, Vec3};
-use fauna::prepare::{prepare, Mesher, PrepareParams, PreparedTemplate};
+use fauna::prepare::{prepare, ChildLimits, Mesher, PrepareError, PrepareParams, PreparedTemplate};
+use std::sync::atomic::AtomicBool;
 use fauna::synth::{generate, SynthParams};
 use fauna::tet::build::MAX_CONDITION;
 use fauna::tet::deform::DeformationGradient;
@@ -114,4 +115,117 @@ fn sumner_reference_meshes_get_a_sound_tet_mesh() {
             check_prepared(name, &mesh);
         }
     }
+}
+
+/// A regular octahedron: its samples are cospherical and coplanar on the
+/// lattice, which made TetGen abort (issue 19).
+fn octahedron() -> SurfaceMesh {
+    let v = [
+        Vec3::x(),
+        -Vec3::x(),
+        Vec3::y(),
+        -Vec3::y(),
+        Vec3::z(),
+        -Vec3::z(),
+    ];
+    let f = [
+        [0, 2, 4],
+        [2, 1, 4],
+        [1, 3, 4],
+        [3, 0, 4],
+        [2, 0, 5],
+        [1, 2, 5],
+        [3, 1, 5],
+        [0, 3, 5],
+    ];
+    SurfaceMesh::new(v.to_vec(), f.to_vec())
+}
+
+/// A stand-in for the mesher's child: a script that says `said` and ends
+/// with `ending` (a shell command).
+fn fake_mesher(dir: &std::path::Path, said: &str, ending: &str) -> std::path::PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let path = dir.join("mesher.sh");
+    let said_file = dir.join("said.txt");
+    std::fs::write(&said_file, said).unwrap();
+    let script = format!("#!/bin/sh\ncat '{}' >&2\n{ending}\n", said_file.display());
+    std::fs::write(&path, script).unwrap();
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
+    path
+}
+
+fn prepare_with(exe: std::path::PathBuf, wall: Option<std::time::Duration>, cancel: &AtomicBool) -> Result<PreparedTemplate, PrepareError> {
+    let limits = ChildLimits {
+        exe,
+        wall,
+        memory_bytes: Some(1 << 30),
+        scratch: None,
+    };
+    let mesher = Mesher::Child {
+        limits: &limits,
+        cancel,
+    };
+    let params = PrepareParams {
+        target_tets: 100,
+        ..PrepareParams::default()
+    };
+    prepare(&octahedron(), None, &params, mesher, Vec::new())
+}
+
+#[test]
+fn the_child_mesher_builds_what_the_process_builds() {
+    let cancel = AtomicBool::new(false);
+    let child = prepare_with(env!("CARGO_BIN_EXE_fauna").into(), None, &cancel).unwrap();
+    let params = PrepareParams {
+        target_tets: 100,
+        ..PrepareParams::default()
+    };
+    let here = prepare(&octahedron(), None, &params, Mesher::InProcess, Vec::new()).unwrap();
+    assert_eq!(child.tets, here.tets);
+    assert!(here.report.max_rest_condition <= MAX_CONDITION);
+}
+
+#[test]
+fn an_aborting_mesher_is_an_error_naming_its_assertion() {
+    let dir = tempfile::tempdir().unwrap();
+    let said = "tetgen.cxx:4904: insphere_s: Assertion `oriB != 0.0' failed.";
+    let exe = fake_mesher(dir.path(), said, "kill -ABRT $$");
+    let cancel = AtomicBool::new(false);
+    match prepare_with(exe, None, &cancel) {
+        Err(e @ PrepareError::Aborted { .. }) => {
+            let message = e.to_string();
+            assert!(message.contains("signal 6") && message.contains("insphere_s"), "{message}");
+        }
+        other => panic!("{other:?}"),
+    }
+    let exe = fake_mesher(dir.path(), "memory allocation of 34603024 bytes failed", "kill -ABRT $$");
+    assert!(matches!(
+        prepare_with(exe, None, &cancel),
+        Err(PrepareError::MemoryLimit(_))
+    ));
+}
+
+#[test]
+fn a_mesher_over_its_time_or_cancelled_is_killed() {
+    let dir = tempfile::tempdir().unwrap();
+    let exe = fake_mesher(dir.path(), "thinking", "exec sleep 60");
+    let started = std::time::Instant::now();
+    let cancel = AtomicBool::new(false);
+    let wall = Some(std::time::Duration::from_millis(200));
+    assert!(matches!(
+        prepare_with(exe.clone(), wall, &cancel),
+        Err(PrepareError::TimeLimit(_))
+    ));
+    let cancel = std::sync::Arc::new(AtomicBool::new(false));
+    let flag = cancel.clone();
+    std::thread::spawn(move || {
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        flag.store(true, std::sync::atomic::Ordering::Relaxed);
+    });
+    assert!(matches!(
+        prepare_with(exe, None, &cancel),
+        Err(PrepareError::Cancelled)
+    ));
+    // killed, not waited for
+    assert!(started.elapsed() < std::time::Duration::from_secs(10));
 }

@@ -644,6 +644,12 @@ async fn queued_and_running_jobs_can_be_cancelled() {
     assert_eq!(events.last().unwrap().2["status"], "cancelled");
     let job = api.job(running).await;
     assert_eq!(job["status"], "cancelled");
+    // a cancelled attempt keeps no files
+    let attempts = server.dir.path().join(format!("data/jobs/{running}"));
+    let left: Vec<_> = std::fs::read_dir(&attempts)
+        .map(|d| d.filter_map(|e| e.ok()).map(|e| e.file_name()).collect())
+        .unwrap_or_default();
+    assert!(left.is_empty(), "{left:?}");
 
     for id in [queued, running] {
         let r = api.post(&format!("/v1/jobs/{id}/cancel"), &json!({})).await;

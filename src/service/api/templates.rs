@@ -331,7 +331,7 @@ pub async fn create(
     params
         .validate()
         .map_err(|e| refused(e, &name, format, limit))?;
-    if name.trim().is_empty() || name.len() > 200 {
+    if name.trim().is_empty() || name.chars().count() > 200 {
         return Err(
             ApiError::invalid("invalid_field", "name must be 1 to 200 characters")
                 .details(json!({ "field": "name" })),
