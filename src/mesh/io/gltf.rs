@@ -23,7 +23,9 @@ use nalgebra::{Matrix4, Quaternion, UnitQuaternion, Vector3, Vector4};
 use std::borrow::Cow;
 use std::collections::HashMap;
 
-pub(super) fn parse(bytes: &[u8]) -> Result<Parsed, MeshErrorKind> {
+/// Parses a `.gltf` or `.glb`; `max_bytes` bounds the accessor data read
+/// (see [`check_instanced_size`]).
+pub(super) fn parse(bytes: &[u8], max_bytes: u64) -> Result<Parsed, MeshErrorKind> {
     if bytes.starts_with(b"glTF") {
         check_glb_header(bytes)?;
     }
@@ -44,7 +46,9 @@ pub(super) fn parse(bytes: &[u8]) -> Result<Parsed, MeshErrorKind> {
     let mut warnings = Vec::new();
     let mut welded: HashMap<[u64; 3], u32> = HashMap::new();
     let mut colors = Some(Vec::new());
-    for (world, mesh) in mesh_instances(doc)? {
+    let instances = mesh_instances(doc)?;
+    check_instanced_size(&instances, max_bytes)?;
+    for (world, mesh) in instances {
         let flips = world.fixed_view::<3, 3>(0, 0).determinant() < 0.0;
         for primitive in mesh.primitives() {
             let at = format!("glTF mesh {} primitive {}", mesh.index(), primitive.index());
@@ -157,6 +161,37 @@ fn check_position_indices(root: &::gltf::json::Root) -> Result<(), MeshErrorKind
                 }
             }
         }
+    }
+    Ok(())
+}
+
+/// Instancing (nodes sharing a mesh, primitives sharing an accessor) repeats
+/// data without repeating its bytes: a file of a few kilobytes can name
+/// billions of vertices. The POSITION, COLOR_0 and index accessors read,
+/// counted once per use, must fit in `max_bytes`, as they would in a file
+/// at the size limit without instancing.
+fn check_instanced_size(
+    instances: &[(Matrix4<f64>, ::gltf::Mesh<'_>)],
+    max_bytes: u64,
+) -> Result<(), MeshErrorKind> {
+    let mut total = 0u64;
+    for (_, mesh) in instances {
+        for primitive in mesh.primitives().filter(|p| p.mode() == Mode::Triangles) {
+            let read = [Semantic::Positions, Semantic::Colors(0)]
+                .iter()
+                .filter_map(|semantic| primitive.get(semantic))
+                .chain(primitive.indices());
+            for accessor in read {
+                let bytes = (accessor.count() as u64).saturating_mul(accessor.size() as u64);
+                total = total.saturating_add(bytes);
+            }
+        }
+    }
+    if total > max_bytes {
+        return Err(MeshErrorKind::Unsupported(format!(
+            "the glTF scene reads {total} bytes of accessor data (a mesh counts once per \
+             instance), over the limit of {max_bytes} bytes"
+        )));
     }
     Ok(())
 }

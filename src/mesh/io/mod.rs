@@ -213,7 +213,7 @@ fn load(
         MeshFormat::Obj => obj::parse(bytes).map(Parsed::from),
         MeshFormat::Off => off::parse(bytes).map(Parsed::from),
         MeshFormat::Ply => ply::parse(bytes).map(Parsed::from),
-        MeshFormat::Gltf | MeshFormat::Glb => gltf::parse(bytes),
+        MeshFormat::Gltf | MeshFormat::Glb => gltf::parse(bytes, opts.max_bytes),
     }
     .map_err(fail)?;
     let Parsed {

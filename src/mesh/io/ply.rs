@@ -7,7 +7,7 @@ use super::{fan, MeshErrorKind};
 use crate::mesh::{SurfaceMesh, Vec3};
 use ply_rs_bw::parser::{Parser, Reader};
 use ply_rs_bw::ply::{
-    ElementDef, Property, PropertyAccess, PropertyAccessResult, PropertyType, ScalarType,
+    ElementDef, Encoding, Property, PropertyAccess, PropertyAccessResult, PropertyType, ScalarType,
 };
 
 const COORDINATES: [&str; 3] = ["x", "y", "z"];
@@ -111,6 +111,10 @@ pub(super) fn parse(bytes: &[u8]) -> Result<SurfaceMesh, MeshErrorKind> {
                     fan(&corners, &mut faces);
                 }
             }
+            // In binary, an element without properties takes no bytes: there is
+            // nothing to skip, however many records it declares (reading them
+            // one by one would loop up to `count` times on no input).
+            _ if element.properties.is_empty() && header.encoding != Encoding::Ascii => {}
             _ => {
                 Parser::<Skipped>::new()
                     .read_payload_for_element(&mut reader, element, &header)
