@@ -450,17 +450,12 @@ fn a_lone_tetrahedron_and_an_octahedron_prepare() {
     // both aborted TetGen, and `fauna prepare` with it (issue 19)
     let dir = tempfile::tempdir().unwrap();
     let solids = [
-        ("tetrahedron", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n", "300"),
-        (
-            "octahedron",
-            "v 1 0 0\nv -1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nv 0 0 -1\n\
-             f 1 3 5\nf 3 2 5\nf 2 4 5\nf 4 1 5\nf 3 1 6\nf 2 3 6\nf 4 2 6\nf 1 4 6\n",
-            "100",
-        ),
+        ("tetrahedron", common::tetrahedron(), "300"),
+        ("octahedron", common::octahedron(), "100"),
     ];
-    for (name, obj, tets) in solids {
+    for (name, solid, tets) in solids {
         let mesh = dir.path().join(format!("{name}.obj"));
-        std::fs::write(&mesh, obj).unwrap();
+        std::fs::write(&mesh, fauna::mesh::io::obj_string(&solid)).unwrap();
         let out = dir.path().join(name);
         let o = fauna(&[
             "prepare",

@@ -3,6 +3,7 @@
 mod common;
 
 use base64::Engine as _;
+use common::{cube, cube_triangles, CORNERS, QUADS};
 use fauna::mesh::io::{
     glb_bytes, obj_string, read_mesh, read_mesh_bytes, write_glb, write_obj, GlbExtras, LoadedMesh,
     MeshError, MeshErrorKind, MeshFormat, ReadOptions, DROPPED_VERTEX,
@@ -10,40 +11,6 @@ use fauna::mesh::io::{
 use fauna::mesh::validate::{validate, MeshWarning};
 use fauna::mesh::{SurfaceMesh, Vec3};
 use std::path::{Path, PathBuf};
-
-/// Unit cube corners.
-const CORNERS: [[f64; 3]; 8] = [
-    [0.0, 0.0, 0.0],
-    [1.0, 0.0, 0.0],
-    [1.0, 1.0, 0.0],
-    [0.0, 1.0, 0.0],
-    [0.0, 0.0, 1.0],
-    [1.0, 0.0, 1.0],
-    [1.0, 1.0, 1.0],
-    [0.0, 1.0, 1.0],
-];
-
-/// The cube's faces as quads, counter-clockwise seen from outside.
-const QUADS: [[u32; 4]; 6] = [
-    [0, 3, 2, 1],
-    [4, 5, 6, 7],
-    [0, 1, 5, 4],
-    [2, 3, 7, 6],
-    [0, 4, 7, 3],
-    [1, 2, 6, 5],
-];
-
-/// The quads fanned as the readers do: (a, b, c), (a, c, d).
-fn cube_triangles() -> Vec<[u32; 3]> {
-    QUADS
-        .iter()
-        .flat_map(|&[a, b, c, d]| [[a, b, c], [a, c, d]])
-        .collect()
-}
-
-fn cube() -> SurfaceMesh {
-    SurfaceMesh::new(CORNERS.map(Vec3::from).to_vec(), cube_triangles())
-}
 
 fn read(bytes: &[u8], format: MeshFormat) -> Result<LoadedMesh, MeshError> {
     read_mesh_bytes(bytes, format, &ReadOptions::default())
@@ -415,29 +382,12 @@ fn gltf_external_buffer_and_bad_accessor_ranges_are_errors() {
 
 /// An octahedron with one extra, unused vertex (whose normal is zero).
 fn octahedron() -> SurfaceMesh {
-    let mut positions: Vec<Vec3> = [
-        Vec3::x(),
-        -Vec3::x(),
-        Vec3::y(),
-        -Vec3::y(),
-        Vec3::z(),
-        -Vec3::z(),
-    ]
-    .iter()
-    .map(|p| p * 0.3 + Vec3::new(0.1, 0.2, -1.7))
-    .collect();
-    positions.push(Vec3::new(3.0, 3.0, 3.0));
-    let faces = vec![
-        [0, 2, 4],
-        [2, 1, 4],
-        [1, 3, 4],
-        [3, 0, 4],
-        [2, 0, 5],
-        [1, 2, 5],
-        [3, 1, 5],
-        [0, 3, 5],
-    ];
-    SurfaceMesh::new(positions, faces)
+    let mut mesh = common::octahedron();
+    for p in &mut mesh.positions {
+        *p = *p * 0.3 + Vec3::new(0.1, 0.2, -1.7);
+    }
+    mesh.positions.push(Vec3::new(3.0, 3.0, 3.0));
+    mesh
 }
 
 /// The values of a float accessor, read straight from the GLB's BIN chunk.

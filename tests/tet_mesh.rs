@@ -6,17 +6,23 @@ mod common;
 
 use fauna::mesh::{SurfaceMesh, Vec3};
 use fauna::prepare::{prepare, ChildLimits, Mesher, PrepareError, PrepareParams, PreparedTemplate};
-use std::sync::atomic::AtomicBool;
 use fauna::synth::{generate, SynthParams};
 use fauna::tet::build::MAX_CONDITION;
 use fauna::tet::deform::DeformationGradient;
+use std::sync::atomic::AtomicBool;
 
 const TARGET: usize = 1500;
 
 /// The checks every prepared template must pass; returns it for more.
 fn check_prepared(name: &str, surface: &SurfaceMesh) -> PreparedTemplate {
-    let prepared =
-        prepare(surface, None, &PrepareParams::default(), Mesher::InProcess, Vec::new()).expect("prepare succeeds");
+    let prepared = prepare(
+        surface,
+        None,
+        &PrepareParams::default(),
+        Mesher::InProcess,
+        Vec::new(),
+    )
+    .expect("prepare succeeds");
     let (tets, r) = (&prepared.tets, &prepared.report);
     let m = tets.tets.len();
     assert!(
@@ -117,30 +123,6 @@ fn sumner_reference_meshes_get_a_sound_tet_mesh() {
     }
 }
 
-/// A regular octahedron: its samples are cospherical and coplanar on the
-/// lattice, which made TetGen abort (issue 19).
-fn octahedron() -> SurfaceMesh {
-    let v = [
-        Vec3::x(),
-        -Vec3::x(),
-        Vec3::y(),
-        -Vec3::y(),
-        Vec3::z(),
-        -Vec3::z(),
-    ];
-    let f = [
-        [0, 2, 4],
-        [2, 1, 4],
-        [1, 3, 4],
-        [3, 0, 4],
-        [2, 0, 5],
-        [1, 2, 5],
-        [3, 1, 5],
-        [0, 3, 5],
-    ];
-    SurfaceMesh::new(v.to_vec(), f.to_vec())
-}
-
 /// A stand-in for the mesher's child: a script that says `said` and ends
 /// with `ending` (a shell command).
 fn fake_mesher(dir: &std::path::Path, said: &str, ending: &str) -> std::path::PathBuf {
@@ -154,7 +136,11 @@ fn fake_mesher(dir: &std::path::Path, said: &str, ending: &str) -> std::path::Pa
     path
 }
 
-fn prepare_with(exe: std::path::PathBuf, wall: Option<std::time::Duration>, cancel: &AtomicBool) -> Result<PreparedTemplate, PrepareError> {
+fn prepare_with(
+    exe: std::path::PathBuf,
+    wall: Option<std::time::Duration>,
+    cancel: &AtomicBool,
+) -> Result<PreparedTemplate, PrepareError> {
     let limits = ChildLimits {
         exe,
         wall,
@@ -169,7 +155,7 @@ fn prepare_with(exe: std::path::PathBuf, wall: Option<std::time::Duration>, canc
         target_tets: 100,
         ..PrepareParams::default()
     };
-    prepare(&octahedron(), None, &params, mesher, Vec::new())
+    prepare(&common::octahedron(), None, &params, mesher, Vec::new())
 }
 
 #[test]
@@ -180,7 +166,14 @@ fn the_child_mesher_builds_what_the_process_builds() {
         target_tets: 100,
         ..PrepareParams::default()
     };
-    let here = prepare(&octahedron(), None, &params, Mesher::InProcess, Vec::new()).unwrap();
+    let here = prepare(
+        &common::octahedron(),
+        None,
+        &params,
+        Mesher::InProcess,
+        Vec::new(),
+    )
+    .unwrap();
     assert_eq!(child.tets, here.tets);
     assert!(here.report.max_rest_condition <= MAX_CONDITION);
 }
@@ -194,11 +187,18 @@ fn an_aborting_mesher_is_an_error_naming_its_assertion() {
     match prepare_with(exe, None, &cancel) {
         Err(e @ PrepareError::Aborted { .. }) => {
             let message = e.to_string();
-            assert!(message.contains("signal 6") && message.contains("insphere_s"), "{message}");
+            assert!(
+                message.contains("signal 6") && message.contains("insphere_s"),
+                "{message}"
+            );
         }
         other => panic!("{other:?}"),
     }
-    let exe = fake_mesher(dir.path(), "memory allocation of 34603024 bytes failed", "kill -ABRT $$");
+    let exe = fake_mesher(
+        dir.path(),
+        "memory allocation of 34603024 bytes failed",
+        "kill -ABRT $$",
+    );
     assert!(matches!(
         prepare_with(exe, None, &cancel),
         Err(PrepareError::MemoryLimit(_))

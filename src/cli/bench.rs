@@ -94,7 +94,13 @@ fn bench_prepare(args: &PrepareBench) -> Result<()> {
         let mut last = None;
         for _ in 0..args.repeat.max(1) {
             let start = Instant::now();
-            last = Some(prepare(&mesh, None, &params, Mesher::InProcess, Vec::new())?);
+            last = Some(prepare(
+                &mesh,
+                None,
+                &params,
+                Mesher::InProcess,
+                Vec::new(),
+            )?);
             seconds.push(start.elapsed().as_secs_f64());
         }
         seconds.sort_by(f64::total_cmp);
@@ -121,7 +127,13 @@ fn bench_fit(args: &FitBench) -> Result<()> {
         target_tets: args.target_tets,
         ..PrepareParams::default()
     };
-    let template = prepare(&data.template.mesh, None, &params, Mesher::InProcess, Vec::new())?;
+    let template = prepare(
+        &data.template.mesh,
+        None,
+        &params,
+        Mesher::InProcess,
+        Vec::new(),
+    )?;
     let prior = vec![1.3; template.tets.tets.len()];
     let fit_params = FitParams {
         steps: args.steps,

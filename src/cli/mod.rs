@@ -18,7 +18,9 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use fauna::fit::Mode;
 use fauna::mesh::io::ReadOptions;
-use fauna::prepare::{prepare_template, ChildLimits, MeshSource, Mesher, PrepareParams, PreparedTemplate};
+use fauna::prepare::{
+    prepare_template, ChildLimits, MeshSource, Mesher, PrepareParams, PreparedTemplate,
+};
 use fauna::synth::{generate, write_dataset, SynthParams};
 use fauna::tet::io::read_tet_mesh;
 use std::path::{Path, PathBuf};

@@ -362,14 +362,15 @@ fn run_pass(
     progress: &mut dyn FnMut(&ProgressRecord),
     cancel: &AtomicBool,
 ) -> Result<Pass, FitError> {
-    let camera = |weighting: &Weighting, image: &ImageData, k: usize, vertices: &[Vec3], along: f64| {
-        match weighting {
-            Weighting::Robust => robust::robust_camera(image, vertices, params, along),
-            Weighting::Fixed(weights) | Weighting::Kept(weights) => {
-                fit_camera(image, vertices, &weights[k], params)
+    let camera =
+        |weighting: &Weighting, image: &ImageData, k: usize, vertices: &[Vec3], along: f64| {
+            match weighting {
+                Weighting::Robust => robust::robust_camera(image, vertices, params, along),
+                Weighting::Fixed(weights) | Weighting::Kept(weights) => {
+                    fit_camera(image, vertices, &weights[k], params)
+                }
             }
-        }
-    };
+        };
     let states = setup
         .images
         .iter()

@@ -3,13 +3,13 @@
 
 pub mod isolated;
 
-pub use isolated::{ChildLimits, Mesher};
 use crate::mesh::io::{read_mesh, read_mesh_bytes, MeshError, MeshFormat, ReadOptions};
 use crate::mesh::validate::MeshWarning;
 use crate::mesh::{Normalization, SurfaceMesh, Vec3};
 use crate::tet::deform::{DeformError, DeformationGradient};
 use crate::tet::embed::{mls_embedding, EmbedError, Embedding};
 use crate::tet::TetMesh;
+pub use isolated::{ChildLimits, Mesher};
 use nalgebra::Matrix3;
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -4,7 +4,7 @@
 use fauna::annotations::{AnnotatedImage, Annotations, Click, ClickTarget};
 use fauna::fit::{fit, FitJob, FitParams, FitResult, Mode};
 use fauna::mesh::io::{read_mesh, ReadOptions};
-use fauna::mesh::SurfaceMesh;
+use fauna::mesh::{SurfaceMesh, Vec3};
 use fauna::prepare::{prepare, Mesher, PrepareParams, PreparedTemplate};
 use fauna::solve::admm::AdmmSolver;
 use fauna::synth::views::look_at;
@@ -209,7 +209,14 @@ pub fn synthetic(target_tets: usize) -> (SynthDataset, PreparedTemplate) {
         target_tets,
         ..PrepareParams::default()
     };
-    let template = prepare(&data.template.mesh, None, &params, Mesher::InProcess, Vec::new()).unwrap();
+    let template = prepare(
+        &data.template.mesh,
+        None,
+        &params,
+        Mesher::InProcess,
+        Vec::new(),
+    )
+    .unwrap();
     (data, template)
 }
 
@@ -234,4 +241,72 @@ pub fn articulated_fit() -> (SynthDataset, PreparedTemplate, FitResult) {
     )
     .unwrap();
     (data, template, result)
+}
+
+/// The regular octahedron (±1 on each axis), outward faces. Its tet
+/// samples are cospherical and coplanar on the lattice, which made TetGen
+/// abort (issue 19).
+pub fn octahedron() -> SurfaceMesh {
+    let positions = vec![
+        Vec3::x(),
+        -Vec3::x(),
+        Vec3::y(),
+        -Vec3::y(),
+        Vec3::z(),
+        -Vec3::z(),
+    ];
+    let faces = vec![
+        [0, 2, 4],
+        [2, 1, 4],
+        [1, 3, 4],
+        [3, 0, 4],
+        [2, 0, 5],
+        [1, 2, 5],
+        [3, 1, 5],
+        [0, 3, 5],
+    ];
+    SurfaceMesh::new(positions, faces)
+}
+
+/// The tetrahedron (0,0,0), (1,0,0), (0,1,0), (0,0,1), outward faces.
+pub fn tetrahedron() -> SurfaceMesh {
+    SurfaceMesh::new(
+        vec![Vec3::zeros(), Vec3::x(), Vec3::y(), Vec3::z()],
+        vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+    )
+}
+
+/// Unit cube corners.
+pub const CORNERS: [[f64; 3]; 8] = [
+    [0.0, 0.0, 0.0],
+    [1.0, 0.0, 0.0],
+    [1.0, 1.0, 0.0],
+    [0.0, 1.0, 0.0],
+    [0.0, 0.0, 1.0],
+    [1.0, 0.0, 1.0],
+    [1.0, 1.0, 1.0],
+    [0.0, 1.0, 1.0],
+];
+
+/// The cube's faces as quads, counter-clockwise seen from outside.
+pub const QUADS: [[u32; 4]; 6] = [
+    [0, 3, 2, 1],
+    [4, 5, 6, 7],
+    [0, 1, 5, 4],
+    [2, 3, 7, 6],
+    [0, 4, 7, 3],
+    [1, 2, 6, 5],
+];
+
+/// The quads fanned as the readers do: (a, b, c), (a, c, d).
+pub fn cube_triangles() -> Vec<[u32; 3]> {
+    QUADS
+        .iter()
+        .flat_map(|&[a, b, c, d]| [[a, b, c], [a, c, d]])
+        .collect()
+}
+
+/// The unit cube, its quads fanned.
+pub fn cube() -> SurfaceMesh {
+    SurfaceMesh::new(CORNERS.map(Vec3::from).to_vec(), cube_triangles())
 }

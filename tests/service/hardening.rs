@@ -3,8 +3,8 @@
 //! core with uploads, break writes for good with a full disk, or leave
 //! files behind.
 
+use crate::common::{cube, octahedron, tetrahedron};
 use crate::harness::*;
-use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -12,71 +12,17 @@ use std::time::{Duration, Instant};
 /// takes a minute or more to prepare.
 const SLOW_TETS: u32 = 200_000;
 
-fn solid(vertices: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<u8> {
-    let mut obj = String::new();
-    for v in vertices {
-        obj += &format!("v {} {} {}\n", v[0], v[1], v[2]);
-    }
-    for f in faces {
-        obj += &format!("f {} {} {}\n", f[0] + 1, f[1] + 1, f[2] + 1);
-    }
-    obj.into_bytes()
+/// `mesh` as an OBJ upload body.
+fn obj(mesh: &fauna::mesh::SurfaceMesh) -> Vec<u8> {
+    fauna::mesh::io::obj_string(mesh).into_bytes()
 }
 
-fn octahedron() -> Vec<u8> {
-    solid(
-        &[
-            [1.0, 0.0, 0.0],
-            [-1.0, 0.0, 0.0],
-            [0.0, 1.0, 0.0],
-            [0.0, -1.0, 0.0],
-            [0.0, 0.0, 1.0],
-            [0.0, 0.0, -1.0],
-        ],
-        &[
-            [0, 2, 4],
-            [2, 1, 4],
-            [1, 3, 4],
-            [3, 0, 4],
-            [2, 0, 5],
-            [1, 2, 5],
-            [3, 1, 5],
-            [0, 3, 5],
-        ],
-    )
-}
-
-fn tetrahedron() -> Vec<u8> {
-    solid(
-        &[[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-        &[[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
-    )
-}
-
-fn cube() -> Vec<u8> {
-    let v: Vec<[f64; 3]> = (0..8)
-        .map(|i| [(i & 1) as f64, ((i >> 1) & 1) as f64, ((i >> 2) & 1) as f64])
-        .collect();
-    solid(
-        &v,
-        &[
-            [0, 2, 3],
-            [0, 3, 1],
-            [4, 5, 7],
-            [4, 7, 6],
-            [0, 1, 5],
-            [0, 5, 4],
-            [1, 3, 7],
-            [1, 7, 5],
-            [3, 2, 6],
-            [3, 6, 7],
-            [2, 0, 4],
-            [2, 4, 6],
-        ],
-    )
-}
-
-async fn upload(api: &Api, obj: Vec<u8>, name: &str, target_tets: u32) -> fauna::service::client::Reply {
+async fn upload(
+    api: &Api,
+    obj: Vec<u8>,
+    name: &str,
+    target_tets: u32,
+) -> fauna::service::client::Reply {
     api.send(
         Method::POST,
         &format!("/v1/templates?name={name}&target_tets={target_tets}"),
@@ -131,16 +77,24 @@ async fn small_solids_prepare_and_leftovers_are_swept_at_start() {
     let api = server.api.clone();
     // each of these aborted TetGen (and the server with it) before
     for (name, obj, target) in [
-        ("octahedron", octahedron(), 100),
-        ("tetrahedron", tetrahedron(), 50),
-        ("tetrahedron", tetrahedron(), 300),
-        ("cube", cube(), 50),
+        ("octahedron", obj(&octahedron()), 100),
+        ("tetrahedron", obj(&tetrahedron()), 50),
+        ("tetrahedron", obj(&tetrahedron()), 300),
+        ("cube", obj(&cube()), 50),
     ] {
         let r = upload(&api, obj, name, target).await;
-        assert_eq!(r.status, 201, "{name} at {target}: {}", String::from_utf8_lossy(&r.body));
+        assert_eq!(
+            r.status,
+            201,
+            "{name} at {target}: {}",
+            String::from_utf8_lossy(&r.body)
+        );
         let t = r.json();
         assert!(t["tets"].as_i64().unwrap() > 0, "{t}");
-        assert!(t["report"]["max_rest_condition"].as_f64().unwrap() <= 15.0, "{t}");
+        assert!(
+            t["report"]["max_rest_condition"].as_f64().unwrap() <= 15.0,
+            "{t}"
+        );
     }
     assert_eq!(api.get("/healthz").await.status, 200);
     assert!(settles(&data).await, "{:?}", leftovers(&data));
@@ -157,17 +111,15 @@ async fn a_prepare_over_its_time_limit_is_stopped_and_leaves_nothing() {
     let api = server.api.clone();
     let started = Instant::now();
     let r = upload(&api, synth().1.clone(), "slow", SLOW_TETS).await;
-    assert_eq!(
-        (r.status, r.json()["error"]["code"].clone()),
-        (503, json!("mesh_limit")),
-        "{}",
-        String::from_utf8_lossy(&r.body)
-    );
-    assert!(r.json()["error"]["message"].as_str().unwrap().contains("\"slow\""));
+    assert_eq!(crate::code(&r), (503, "mesh_limit".into()));
+    assert!(r.json()["error"]["message"]
+        .as_str()
+        .unwrap()
+        .contains("\"slow\""));
     assert!(started.elapsed() < Duration::from_secs(20));
     assert!(settles(&data).await, "{:?}", leftovers(&data));
     // and the server goes on
-    let r = upload(&api, octahedron(), "after", 100).await;
+    let r = upload(&api, obj(&octahedron()), "after", 100).await;
     assert_eq!(r.status, 201);
     server.stop().await;
 }
@@ -181,14 +133,9 @@ async fn a_prepare_over_its_memory_limit_is_an_error_not_a_crash() {
     let data = server.dir.path().join("data");
     let api = server.api.clone();
     let r = upload(&api, synth().1.clone(), "big", SLOW_TETS).await;
-    assert_eq!(
-        (r.status, r.json()["error"]["code"].clone()),
-        (503, json!("mesh_limit")),
-        "{}",
-        String::from_utf8_lossy(&r.body)
-    );
+    assert_eq!(crate::code(&r), (503, "mesh_limit".into()));
     assert!(settles(&data).await, "{:?}", leftovers(&data));
-    assert_eq!(upload(&api, cube(), "after", 50).await.status, 201);
+    assert_eq!(upload(&api, obj(&cube()), "after", 50).await.status, 201);
     server.stop().await;
 }
 
@@ -210,22 +157,14 @@ async fn a_timed_out_upload_kills_its_mesher_and_uploads_beyond_the_limit_are_bu
     while meshers_under(&data) == 0 && Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    let r = upload(&api, cube(), "second", 50).await;
-    assert_eq!(
-        (r.status, r.json()["error"]["code"].clone()),
-        (503, json!("busy")),
-        "{}",
-        String::from_utf8_lossy(&r.body)
-    );
+    let r = upload(&api, obj(&cube()), "second", 50).await;
+    assert_eq!(crate::code(&r), (503, "busy".into()));
     assert_eq!(r.header("retry-after"), Some("5"));
     let r = slow.await.unwrap();
-    assert_eq!(
-        (r.status, r.json()["error"]["code"].clone()),
-        (503, json!("timeout"))
-    );
+    assert_eq!(crate::code(&r), (503, "timeout".into()));
     // the request's end stopped its work: no mesher, no staging files
     assert!(settles(&data).await, "{:?}", leftovers(&data));
-    assert_eq!(upload(&api, cube(), "third", 50).await.status, 201);
+    assert_eq!(upload(&api, obj(&cube()), "third", 50).await.status, 201);
     server.stop().await;
 }
 
@@ -243,7 +182,10 @@ struct TmpfsMount(PathBuf);
 
 impl Drop for TmpfsMount {
     fn drop(&mut self) {
-        let _ = std::process::Command::new("umount").arg("-l").arg(&self.0).status();
+        let _ = std::process::Command::new("umount")
+            .arg("-l")
+            .arg(&self.0)
+            .status();
     }
 }
 
@@ -272,7 +214,9 @@ async fn a_full_disk_fails_writes_cleanly_and_they_succeed_once_space_is_back() 
     })
     .await;
     let api = server.api.clone();
-    let tid = api.upload_template("quad", TARGET_TETS).await["id"].as_i64().unwrap();
+    let tid = api.upload_template("quad", TARGET_TETS).await["id"]
+        .as_i64()
+        .unwrap();
     assert_eq!(api.get("/readyz").await.status, 200);
     let filler = fill(&root);
 
@@ -283,7 +227,10 @@ async fn a_full_disk_fails_writes_cleanly_and_they_succeed_once_space_is_back() 
     let mut refused = 0;
     for _ in 0..20 {
         let r = api
-            .post(&format!("/v1/templates/{tid}/annotations"), &annotations(&all))
+            .post(
+                &format!("/v1/templates/{tid}/annotations"),
+                &annotations(&all),
+            )
             .await;
         match r.status {
             201 => {}
@@ -295,18 +242,21 @@ async fn a_full_disk_fails_writes_cleanly_and_they_succeed_once_space_is_back() 
         }
     }
     assert!(refused > 0, "no write failed on the full disk");
-    let r = upload(&api, cube(), "full", 50).await;
+    let r = upload(&api, obj(&cube()), "full", 50).await;
     assert_eq!(r.status, 507, "{}", String::from_utf8_lossy(&r.body));
 
     std::fs::remove_file(filler).unwrap();
     assert_eq!(api.get("/readyz").await.status, 200);
     for _ in 0..3 {
         let r = api
-            .post(&format!("/v1/templates/{tid}/annotations"), &annotations(&[0]))
+            .post(
+                &format!("/v1/templates/{tid}/annotations"),
+                &annotations(&[0]),
+            )
             .await;
         assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
     }
-    assert_eq!(upload(&api, cube(), "after", 50).await.status, 201);
+    assert_eq!(upload(&api, obj(&cube()), "after", 50).await.status, 201);
     assert!(leftovers(&root.join("data")).is_empty());
     server.stop().await;
 }

@@ -27,13 +27,21 @@ pub async fn healthz() -> axum::Json<Status> {
 pub const MIN_FREE_BYTES: u64 = 16 << 20;
 
 pub async fn readyz(state: AppStateRef) -> ApiResult<axum::Json<Status>> {
-    let not_ready = |message: String| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "not_ready", message);
-    state.db.ready().await.map_err(|e| not_ready(e.to_string()))?;
+    let not_ready =
+        |message: String| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "not_ready", message);
+    state
+        .db
+        .ready()
+        .await
+        .map_err(|e| not_ready(e.to_string()))?;
     let db_dir = match state.config.db.parent() {
         Some(dir) if !dir.as_os_str().is_empty() => dir,
         _ => std::path::Path::new("."),
     };
-    for (what, dir) in [("data directory", state.config.data_dir.as_path()), ("database", db_dir)] {
+    for (what, dir) in [
+        ("data directory", state.config.data_dir.as_path()),
+        ("database", db_dir),
+    ] {
         let free = free_bytes(dir)?;
         if free < MIN_FREE_BYTES {
             return Err(not_ready(format!(

@@ -6,10 +6,10 @@ use crate::mesh::io::{glb_bytes, GlbExtras, MeshError, MeshErrorKind, MeshFormat
 use crate::prepare::{
     prepare_template, MeshSource, Mesher, PrepareError, PrepareParams, PreparedTemplate,
 };
-use crate::service::state::AppState;
 use crate::service::db::templates::{self, TemplateRow};
 use crate::service::db::NotDeleted;
 use crate::service::error::{ApiError, ApiResult};
+use crate::service::state::AppState;
 use crate::service::store::sha256_hex;
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Multipart, Request};
@@ -241,7 +241,9 @@ fn refused(e: PrepareError, name: &str, format: MeshFormat, limit: usize) -> Api
             format!("the mesh {name:?} was not tetrahedralised: {e}; ask for fewer target_tets"),
         )
         .details(json!({ "name": name })),
-        PrepareError::Cancelled => ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "cancelled", e.to_string()),
+        PrepareError::Cancelled => {
+            ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "cancelled", e.to_string())
+        }
         // a full disk is a 507, anything else the server's fault
         PrepareError::Child(source) | PrepareError::Write { source, .. } => source.into(),
         e => ApiError::invalid("invalid_mesh", e.to_string()),
