@@ -26,12 +26,12 @@ pub enum TokenFileError {
     Short(usize),
     #[error("no tokens")]
     Empty,
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Read {
         path: std::path::PathBuf,
         source: std::io::Error,
     },
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     In {
         path: std::path::PathBuf,
         source: Box<TokenFileError>,

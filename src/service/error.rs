@@ -94,27 +94,35 @@ impl ApiError {
 
 /// The body of an error response (openapi.yaml's `Error`).
 #[derive(Debug, Serialize)]
-struct ErrorBody {
-    error: ErrorFields,
+struct ErrorBody<'a> {
+    error: ErrorFields<'a>,
 }
 
 #[derive(Debug, Serialize)]
-struct ErrorFields {
+struct ErrorFields<'a> {
     code: &'static str,
-    message: String,
-    details: Value,
+    message: &'a str,
+    details: &'a Value,
+}
+
+impl ApiError {
+    /// The body of the response: `{"error": {"code", "message", "details"}}`.
+    pub fn body_json(&self) -> Vec<u8> {
+        let body = ErrorBody {
+            error: ErrorFields {
+                code: self.code,
+                message: &self.message,
+                details: &self.details,
+            },
+        };
+        serde_json::to_vec(&body).expect("an error body serialises")
+    }
 }
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        let body = ErrorBody {
-            error: ErrorFields {
-                code: self.code,
-                message: self.message,
-                details: self.details,
-            },
-        };
-        let mut response = (self.status, axum::Json(body)).into_response();
+        let content_type = [(header::CONTENT_TYPE, "application/json")];
+        let mut response = (self.status, content_type, self.body_json()).into_response();
         if self.status == StatusCode::UNAUTHORIZED {
             response
                 .headers_mut()

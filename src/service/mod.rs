@@ -12,6 +12,7 @@ pub mod auth;
 pub mod client;
 pub mod db;
 pub mod error;
+mod malformed;
 pub mod metrics;
 pub mod pool;
 pub mod state;
@@ -112,7 +113,7 @@ async fn serve(state: Arc<AppState>, listener: tokio::net::TcpListener) -> anyho
     let reaper = tokio::spawn(worker::reaper(state.clone()));
     let mut stop = state.shutdown.clone();
     let app = api::router(state.clone());
-    axum::serve(listener, app)
+    axum::serve(malformed::JsonParseErrors(listener), app)
         .with_graceful_shutdown(async move {
             let _ = stop.wait_for(|s| *s).await;
         })

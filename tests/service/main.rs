@@ -783,6 +783,38 @@ fn code(r: &fauna::service::client::Reply) -> (u16, String) {
     )
 }
 
+/// Sends `request` as raw bytes (hyper's client refuses to write what these
+/// tests send) and reads the answer until the server closes the connection.
+async fn raw(addr: std::net::SocketAddr, request: &[u8]) -> (u16, String) {
+    use std::io::{Read, Write};
+    let request = request.to_vec();
+    let answer = tokio::task::spawn_blocking(move || {
+        let mut stream = std::net::TcpStream::connect(addr).unwrap();
+        // The server may answer and close before it has read all of a long request.
+        let _ = stream.write_all(&request);
+        let mut answer = Vec::new();
+        let _ = stream.read_to_end(&mut answer);
+        answer
+    })
+    .await
+    .unwrap();
+    let answer = String::from_utf8_lossy(&answer);
+    let (head, body) = answer.split_once("\r\n\r\n").unwrap_or((&answer, ""));
+    assert!(
+        head.to_ascii_lowercase()
+            .contains("content-type: application/json"),
+        "{head}"
+    );
+    let status = head
+        .split(' ')
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let json: Value = serde_json::from_str(body).unwrap_or(Value::Null);
+    let code = json["error"]["code"].as_str().unwrap_or("").to_string();
+    (status, code)
+}
+
 /// Each bad input gets its status and error code, and the database is unchanged.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
@@ -1151,6 +1183,31 @@ async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
             .await,
         ),
         (400, "invalid_header"),
+    );
+    // Requests hyper answers itself, before any route (were empty bodies).
+    let addr = server.server.as_ref().unwrap().addr;
+    let long = format!(
+        "GET /v1/jobs?q={} HTTP/1.1\r\nhost: x\r\n\r\n",
+        "x".repeat(100 << 10)
+    );
+    case(
+        "a 100 KB query string",
+        raw(addr, long.as_bytes()).await,
+        (414, "uri_too_long"),
+    );
+    let big = format!(
+        "GET /healthz HTTP/1.1\r\nhost: x\r\nx-big: {}\r\n\r\n",
+        "x".repeat(3 << 20)
+    );
+    case(
+        "a 3 MB header",
+        raw(addr, big.as_bytes()).await,
+        (431, "headers_too_large"),
+    );
+    case(
+        "not HTTP at all",
+        raw(addr, b"HELLO THERE\r\n\r\n").await,
+        (400, "malformed"),
     );
     if cfg!(not(feature = "sdp")) {
         case(
