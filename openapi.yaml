@@ -612,7 +612,8 @@ components:
         invalid_path, invalid_header; 401 unauthorized, invalid_token; 403
         forbidden; 404 not_found; 405 method_not_allowed; 409
         template_in_use, prior_in_use, prior_exists, job_finished,
-        job_not_succeeded; 413 payload_too_large; 415 unsupported_media_type;
+        job_not_succeeded; 413 payload_too_large; 414 uri_too_long; 415
+        unsupported_media_type; 431 headers_too_large;
         422 invalid_body, invalid_mesh, invalid_format, invalid_field,
         missing_mesh, invalid_annotations, invalid_photo, annotation_set_mismatch,
         invalid_image_ids, duplicate_image_ids, invalid_mode, invalid_solver, solver_unavailable,

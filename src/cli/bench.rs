@@ -28,6 +28,11 @@ pub enum BenchCommand {
     /// run, and job submissions per second, on an in-process server.
     #[cfg(feature = "service")]
     Serve(super::bench_serve::ServeBench),
+    /// A real `fauna serve` under 200 clients mixing reads, uploads,
+    /// submissions, cancels and bad requests while fits run (~10 minutes):
+    /// unexpected answers, latency, the server's memory, a clean stop.
+    #[cfg(feature = "service")]
+    Soak(super::bench_soak::SoakBench),
 }
 
 #[derive(Debug, Args)]
@@ -69,6 +74,8 @@ pub fn run(command: BenchCommand) -> Result<()> {
         BenchCommand::Compare(args) => super::bench_compare::run(&args),
         #[cfg(feature = "service")]
         BenchCommand::Serve(args) => super::bench_serve::run(&args),
+        #[cfg(feature = "service")]
+        BenchCommand::Soak(args) => super::bench_soak::run(&args),
     }
 }
 

@@ -5,6 +5,8 @@ mod bench;
 mod bench_compare;
 #[cfg(feature = "service")]
 mod bench_serve;
+#[cfg(feature = "service")]
+mod bench_soak;
 mod eval;
 mod experiment;
 mod fit;

@@ -127,6 +127,27 @@ async fn serve(state: Arc<AppState>, listener: tokio::net::TcpListener) -> anyho
     Ok(())
 }
 
+/// The most heap arenas of glibc's allocator in a server process.
+pub const HEAP_ARENAS: i32 = 2;
+
+/// Caps glibc's heap arenas at [`HEAP_ARENAS`] (call first thing). By
+/// default every thread that meets contention gets an arena of its own, up
+/// to 8 per core, and memory freed in one arena is not reused by another:
+/// under `fauna bench soak` the server's resident memory grew from 70 to
+/// 118 MiB in nine minutes with the default, and from 61.5 to 67.4 MiB,
+/// levelling off, with 2 (EXPERIMENTS.md). `MALLOC_ARENA_MAX`, when set,
+/// wins.
+pub fn limit_heap_arenas() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    if std::env::var_os("MALLOC_ARENA_MAX").is_none() {
+        // SAFETY: mallopt takes two integers and changes only the
+        // allocator's own settings.
+        unsafe {
+            libc::mallopt(libc::M_ARENA_MAX, HEAP_ARENAS);
+        }
+    }
+}
+
 /// Resolves on SIGINT or SIGTERM.
 pub async fn shutdown_signal() {
     let interrupt = tokio::signal::ctrl_c();

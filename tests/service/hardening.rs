@@ -260,3 +260,36 @@ async fn a_full_disk_fails_writes_cleanly_and_they_succeed_once_space_is_back() 
     assert!(leftovers(&root.join("data")).is_empty());
     server.stop().await;
 }
+
+/// A short `fauna bench soak` (the figures in EXPERIMENTS.md come from the
+/// full one): a real `fauna serve` under 20 clients of every kind gives no
+/// unexpected answer, stops cleanly and leaves a sound database.
+#[test]
+fn a_short_soak_gets_only_expected_answers() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_fauna"))
+        .args(["bench", "soak", "--clients", "20", "--duration-secs", "15"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("unexpected answers: 0 "), "{stdout}");
+    assert!(stdout.contains("PRAGMA integrity_check: ok"), "{stdout}");
+    // every kind of request was sent
+    for kind in [
+        "UploadTemplate",
+        "Submit",
+        "Cancel",
+        "Dropped",
+        "LongUri",
+        "WrongToken",
+    ] {
+        assert!(
+            stdout.contains(&format!("| {kind} |")),
+            "no {kind}: {stdout}"
+        );
+    }
+}
