@@ -102,13 +102,12 @@ impl Kind {
             Kind::Results => &[200, 409],
             Kind::PostAnnotations => &[201],
             // 503 `busy`: as many uploads as the server prepares at once.
-            Kind::UploadTemplate => &[201, 503],
+            Kind::UploadTemplate | Kind::Dropped => &[201, 503],
             Kind::DeleteTemplate => &[204],
             Kind::Submit => &[202],
             // 200 a queued job, 202 a running one (it stops at its next
             // iteration), 409 a finished one.
             Kind::Cancel => &[200, 202, 409],
-            Kind::Dropped => &[],
             Kind::MalformedJson => &[400],
             Kind::InvalidParams => &[422],
             Kind::UnknownRoute => &[404],
@@ -282,18 +281,24 @@ async fn client(fixture: Arc<Fixture>, seed: u64, think: Duration, until: Instan
                     &[("content-type", "model/obj")],
                     OCTAHEDRON.as_bytes().to_vec(),
                 );
-                if kind == Kind::Dropped {
-                    // The client gives up half-way; the server must stop the work.
+                let reply = if kind == Kind::Dropped {
+                    // The client gives up half-way, unless answered first;
+                    // the server must stop the work.
                     let wait = Duration::from_millis(rng.random_range(5..400));
-                    let _ = tokio::time::timeout(wait, send).await;
-                    tally.samples.push(Sample {
-                        kind,
-                        status: 0,
-                        latency: started.elapsed(),
-                    });
-                    continue;
-                }
-                let reply = send.await;
+                    match tokio::time::timeout(wait, send).await {
+                        Ok(reply) => reply,
+                        Err(_) => {
+                            tally.samples.push(Sample {
+                                kind,
+                                status: 0,
+                                latency: started.elapsed(),
+                            });
+                            continue;
+                        }
+                    }
+                } else {
+                    send.await
+                };
                 if let Ok(reply) = &reply {
                     if let Some(id) = reply.json()["id"].as_i64().filter(|_| reply.status == 201) {
                         uploaded.push(id);
