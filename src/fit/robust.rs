@@ -22,20 +22,33 @@
 //! 2. **The fit**, Algorithm 1 as without `robust`, with the clicks the
 //!    detection found wrong left out (weight 0) and the others at weight 1,
 //!    and each camera fitted by least squares to the clicks that count.
-//!    Between its steps, a click left out comes back when no click that
-//!    counts contradicts it under the fit so far ([`readmit`]). When the
+//!    Between its steps, a click left out comes back when, under the fit so
+//!    far, no click that counts contradicts it and it is not displaced
+//!    (below) by one left out ([`readmit`]). When the
 //!    detection finds nothing, this is the plain fit, to the bit.
 //!
-//! A click is found wrong when, at the end of the detection, its residual
-//! exceeds [`TUKEY`] σ̂ (σ̂ at least [`DROP_FLOOR`] of the spread) **and** a
-//! click near it on the template ([`NEIGHBOURHOOD`]) that the detection
-//! fits contradicts it: its pixel lies farther from where the fit puts that
-//! neighbour than their distance on the template allows ([`STRETCH`],
-//! [`ALLOWANCE`]). A far click without such a witness is a part that the
-//! short pass has not moved into place yet (a curled tail, a raised paw),
-//! not evidence of a wrong click, and the fit keeps it. On the Sumner cat,
-//! the residual alone left good clicks of curled poses out of clean fits
-//! (mean distance up to 12% worse; EXPERIMENTS.md).
+//! A click is found wrong, at the end of the detection, in three ways.
+//! - Its residual exceeds [`TUKEY`] σ̂ (σ̂ at least [`DROP_FLOOR`] of the
+//!   spread) **and** a click near it on the template ([`NEIGHBOURHOOD`])
+//!   that the detection fits contradicts it: its pixel lies farther from
+//!   where the fit puts that neighbour than their distance on the template
+//!   allows ([`STRETCH`], [`ALLOWANCE`]). A far click without such a
+//!   witness is a part that the short pass has not moved into place yet (a
+//!   curled tail, a raised paw), not evidence of a wrong click, and the fit
+//!   keeps it. On the Sumner cat, the residual alone left good clicks of
+//!   curled poses out of clean fits (mean distance up to 12% worse;
+//!   EXPERIMENTS.md).
+//! - It is *lonely* (no click that the detection fits within
+//!   [`NEIGHBOURHOOD`]) and one within [`LONELY_NEIGHBOURHOOD`] contradicts
+//!   it, whatever its residual: with nothing near it to hold it, the
+//!   detection bends the part under a lonely wrong click onto it, so its
+//!   residual is small (the Sumner cat, seed 2: a mis-click 0.25 of the
+//!   diagonal from the nearest click, left with a residual of 1.6% of the
+//!   spread).
+//! - It is *displaced*: its pixel lies where the fit puts another click,
+//!   one found wrong and far from it on the template ([`DISPLACED`]). Two
+//!   swapped clicks are two wrong clicks, but often only one is contradicted;
+//!   the other holds the pixel of the first.
 //!
 //! A robust fit ends with a check that at least half of every image's
 //! clicks agree on a camera of the fitted animal ([`check_agreement`]): an
@@ -75,6 +88,13 @@ const DROP_FLOOR: f64 = 0.1;
 /// Clicks within this distance on the template (a fraction of its
 /// bounding-box diagonal) witness each other.
 const NEIGHBOURHOOD: f64 = 0.15;
+/// A click with no other click within [`NEIGHBOURHOOD`] is witnessed by the
+/// clicks within this distance.
+const LONELY_NEIGHBOURHOOD: f64 = 0.3;
+/// A click is displaced when its pixel lies within this fraction of its
+/// own residual of where the fit puts a click found wrong, at least
+/// [`ALLOWANCE`] and at most 3 × [`ALLOWANCE`] of the spread.
+const DISPLACED: f64 = 0.2;
 /// A witness contradicts a click whose pixel is farther from where the fit
 /// puts the witness than (1 + STRETCH) times their distance on the
 /// template, …
@@ -160,11 +180,22 @@ pub(super) fn kept_clicks(setup: &Setup, states: &[ImageState]) -> Result<Vec<Ve
                 DROP_FLOOR,
             );
             let witnesses: Vec<bool> = verdicts.iter().map(|v| !v.suspect).collect();
-            let contradicted = contradictions(setup, image, state, &witnesses);
-            let weights: Vec<f64> = verdicts
+            let judged = Judged::of(setup, image, state);
+            let wrong: Vec<bool> = judged
+                .contradicted(&witnesses)
                 .iter()
-                .zip(&contradicted)
-                .map(|(v, &c)| if v.suspect && c { 0.0 } else { 1.0 })
+                .zip(&verdicts)
+                .map(|(c, v)| match c {
+                    Contradicted::Near => v.suspect,
+                    Contradicted::Lonely => true,
+                    Contradicted::No => false,
+                })
+                .collect();
+            let displaced = judged.displaced(&wrong);
+            let weights: Vec<f64> = wrong
+                .iter()
+                .zip(&displaced)
+                .map(|(&w, &d)| if w || d { 0.0 } else { 1.0 })
                 .collect();
             let kept = weights.iter().filter(|&&w| w > 0.0).count();
             if 2 * kept < weights.len() || kept < MIN_POINTS {
@@ -180,56 +211,125 @@ pub(super) fn kept_clicks(setup: &Setup, states: &[ImageState]) -> Result<Vec<Ve
 }
 
 /// Puts back, between the fit's steps, the clicks left out (weight 0) that
-/// no click the fit counts contradicts under the fit's `states`: the
-/// detection's cameras are rough, and one that is a little too small makes
-/// a good click of a stretched pose look contradicted (on the Sumner cat, a
-/// camera 15% small left a good click out of a clean fit). A wrong click
-/// stays contradicted and stays out.
+/// no click the fit counts contradicts and that hold no left-out click's
+/// pixel, under the fit's `states`: the detection's cameras are rough, and
+/// one that is a little too small makes a good click of a stretched pose
+/// look contradicted (on the Sumner cat, a camera 15% small left a good
+/// click out of a clean fit). A wrong click stays contradicted, or
+/// displaced, and stays out.
 pub(super) fn readmit(setup: &Setup, states: &[ImageState], weights: &mut [Vec<f64>]) {
     for ((state, image), weights) in states.iter().zip(&setup.images).zip(weights.iter_mut()) {
         if weights.iter().all(|&w| w > 0.0) {
             continue;
         }
-        let witnesses: Vec<bool> = weights.iter().map(|&w| w > 0.0).collect();
-        let contradicted = contradictions(setup, image, state, &witnesses);
-        for (w, c) in weights.iter_mut().zip(contradicted) {
-            if *w == 0.0 && !c {
+        let judged = Judged::of(setup, image, state);
+        let counted: Vec<bool> = weights.iter().map(|&w| w > 0.0).collect();
+        let left_out: Vec<bool> = counted.iter().map(|&c| !c).collect();
+        let contradicted = judged.contradicted(&counted);
+        let displaced = judged.displaced(&left_out);
+        for ((w, c), d) in weights.iter_mut().zip(contradicted).zip(displaced) {
+            if *w == 0.0 && c == Contradicted::No && !d {
                 *w = 1.0;
             }
         }
     }
 }
 
-/// For every click of `image`, whether one of the `witnesses` within
-/// [`NEIGHBOURHOOD`] of it on the template contradicts it under `state`:
-/// the click's pixel lies farther from where `state` puts the witness than
-/// their distance on the template allows ([`STRETCH`], [`ALLOWANCE`]).
-fn contradictions(
-    setup: &Setup,
-    image: &ImageData,
-    state: &ImageState,
-    witnesses: &[bool],
-) -> Vec<bool> {
-    let at_rest = image.points(&setup.rest);
-    // where `state` puts each click, normalised image units
-    let fitted: Vec<Vector2<f64>> = image
-        .points(&state.vertices)
-        .iter()
-        .map(|x| state.camera.project(x).into())
-        .collect();
-    let scale = 0.5 * (state.camera.scale[0] + state.camera.scale[1]);
-    (0..at_rest.len())
-        .map(|k| {
-            (0..at_rest.len()).any(|j| {
-                let d = (at_rest[j] - at_rest[k]).norm();
-                j != k
-                    && witnesses[j]
-                    && d <= NEIGHBOURHOOD
-                    && (image.targets[k] - fitted[j]).norm()
-                        > scale * d * (1.0 + STRETCH) + ALLOWANCE * SPREAD
+/// How a click's witnesses judge it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Contradicted {
+    No,
+    /// by a witness within [`NEIGHBOURHOOD`]
+    Near,
+    /// by one within [`LONELY_NEIGHBOURHOOD`], no witness being nearer than
+    /// [`NEIGHBOURHOOD`]
+    Lonely,
+}
+
+/// The clicks of one image under one state of the fit, for the tests of
+/// the module docs.
+struct Judged<'a> {
+    /// the clicks' pixels, normalised image units
+    targets: &'a [Vector2<f64>],
+    /// the clicked points on the rest template
+    at_rest: Vec<Vec3>,
+    /// where the state puts each click, normalised image units
+    fitted: Vec<Vector2<f64>>,
+    /// the camera's mean scale
+    scale: f64,
+}
+
+impl<'a> Judged<'a> {
+    fn of(setup: &Setup, image: &'a ImageData, state: &ImageState) -> Self {
+        Judged {
+            targets: &image.targets,
+            at_rest: image.points(&setup.rest),
+            fitted: image
+                .points(&state.vertices)
+                .iter()
+                .map(|x| state.camera.project(x).into())
+                .collect(),
+            scale: 0.5 * (state.camera.scale[0] + state.camera.scale[1]),
+        }
+    }
+
+    /// For every click, whether one of the `witnesses` near it on the
+    /// template contradicts it: the click's pixel lies farther from where
+    /// the state puts the witness than their distance on the template
+    /// allows ([`STRETCH`], [`ALLOWANCE`]).
+    fn contradicted(&self, witnesses: &[bool]) -> Vec<Contradicted> {
+        let n = self.at_rest.len();
+        (0..n)
+            .map(|k| {
+                let near = |j: usize, within: f64| {
+                    let d = (self.at_rest[j] - self.at_rest[k]).norm();
+                    (j != k && witnesses[j] && d <= within).then_some((j, d))
+                };
+                let contradicts = |(j, d): (usize, f64)| {
+                    (self.targets[k] - self.fitted[j]).norm()
+                        > self.scale * d * (1.0 + STRETCH) + ALLOWANCE * SPREAD
+                };
+                if (0..n).any(|j| near(j, NEIGHBOURHOOD).is_some()) {
+                    if (0..n)
+                        .filter_map(|j| near(j, NEIGHBOURHOOD))
+                        .any(contradicts)
+                    {
+                        Contradicted::Near
+                    } else {
+                        Contradicted::No
+                    }
+                } else if (0..n)
+                    .filter_map(|j| near(j, LONELY_NEIGHBOURHOOD))
+                    .any(contradicts)
+                {
+                    Contradicted::Lonely
+                } else {
+                    Contradicted::No
+                }
             })
-        })
-        .collect()
+            .collect()
+    }
+
+    /// For every click, whether it is displaced: its pixel lies within
+    /// [`DISPLACED`] of its residual (clamped to 1–3 × [`ALLOWANCE`] of the
+    /// spread) of where the state puts a `wrong` click farther than
+    /// [`NEIGHBOURHOOD`] from it on the template.
+    fn displaced(&self, wrong: &[bool]) -> Vec<bool> {
+        let allowance = ALLOWANCE * SPREAD;
+        let n = self.at_rest.len();
+        (0..n)
+            .map(|k| {
+                let target = self.targets[k];
+                let within = (DISPLACED * (target - self.fitted[k]).norm())
+                    .clamp(allowance, 3.0 * allowance);
+                (0..n).any(|j| {
+                    wrong[j]
+                        && (self.at_rest[j] - self.at_rest[k]).norm() > NEIGHBOURHOOD
+                        && (target - self.fitted[j]).norm() <= within
+                })
+            })
+            .collect()
+    }
 }
 
 /// An error naming `image` when fewer than half of its clicks agree (within
@@ -304,4 +404,101 @@ fn verdicts_with(
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Clicks at `x` on the rest template (x axis), clicked at `targets`
+    /// and fitted at `fitted` (on the image's x axis) by a camera of scale 10.
+    fn judged<'a>(x: &[f64], fitted: &[f64], targets: &'a [Vector2<f64>]) -> Judged<'a> {
+        Judged {
+            targets,
+            at_rest: x.iter().map(|&x| Vec3::new(x, 0.0, 0.0)).collect(),
+            fitted: fitted.iter().map(|&u| Vector2::new(u, 0.0)).collect(),
+            scale: 10.0,
+        }
+    }
+
+    fn at(u: &[f64]) -> Vec<Vector2<f64>> {
+        u.iter().map(|&u| Vector2::new(u, 0.0)).collect()
+    }
+
+    #[test]
+    fn a_lonely_click_is_judged_by_the_clicks_within_the_wider_neighbourhood() {
+        use Contradicted::{Lonely, No};
+        // click 0 is 0.25 from clicks 1 and 2, which are 0.02 apart
+        let (x, fitted) = ([0.0, 0.25, 0.27], [0.0, 2.5, 2.7]);
+        let all = [true; 3];
+        // in place: nothing contradicts it
+        let fine = at(&fitted);
+        assert_eq!(judged(&x, &fitted, &fine).contradicted(&all), [No, No, No]);
+        // 7.5 from click 1's fitted pixel, which is 2.5 away on the template
+        // (times the scale): beyond 1.3 × 2.5 + the allowance
+        let wrong = at(&[-5.0, 2.5, 2.7]);
+        let j = judged(&x, &fitted, &wrong);
+        assert_eq!(j.contradicted(&all), [Lonely, No, No]);
+        // clicks that are not witnesses do not judge
+        assert_eq!(j.contradicted(&[true, false, false]), [No, No, No]);
+        // beyond the wider neighbourhood nothing judges it
+        let wrong = at(&[-5.0, 3.5, 3.7]);
+        let j = judged(&[0.0, 0.35, 0.37], &[0.0, 3.5, 3.7], &wrong);
+        assert_eq!(j.contradicted(&all), [No, No, No]);
+    }
+
+    #[test]
+    fn a_click_with_a_near_witness_is_judged_by_it_alone() {
+        use Contradicted::{Lonely, Near, No};
+        // click 0 has click 1 within the neighbourhood (0.1), click 2 beyond
+        // it (0.25, on the other side)
+        let (x, fitted) = ([0.0, 0.1, -0.25], [0.0, 1.0, -2.5]);
+        let all = [true; 3];
+        // 0.2 from click 1's fitted pixel (allowed 1.3 × 1.0 + the
+        // allowance), 3.7 from click 2's (allowed 1.3 × 2.5 + the allowance)
+        let targets = at(&[1.2, 1.0, -2.5]);
+        let j = judged(&x, &fitted, &targets);
+        assert_eq!(j.contradicted(&all), [No, No, No]);
+        // without click 1 as a witness, click 0 is lonely and click 2 judges it
+        assert_eq!(j.contradicted(&[true, false, true])[0], Lonely);
+        // 1.5 from click 1's fitted pixel
+        let targets = at(&[-0.5, 1.0, -2.5]);
+        let j = judged(&x, &fitted, &targets);
+        assert_eq!(j.contradicted(&all), [Near, No, No]);
+    }
+
+    #[test]
+    fn a_click_holding_the_pixel_of_a_far_wrong_click_is_displaced() {
+        let a = ALLOWANCE * SPREAD;
+        // click 0 is wrong, fitted at 0; click 1 is 0.5 from it on the
+        // template, click 2 within 0.1
+        let x = [0.0, 0.5, 0.1];
+        let wrong = [true, false, false];
+        let displaced =
+            |targets: &[f64], fitted: &[f64]| judged(&x, fitted, &at(targets)).displaced(&wrong);
+        // clicked where the fit puts click 0, within the allowance; click 2
+        // is near click 0 on the template, so it may share its pixel
+        assert_eq!(
+            displaced(&[3.0, 0.5 * a, 0.5 * a], &[0.0, 5.0, 1.0]),
+            [false, true, false]
+        );
+        // beyond the allowance, the residual too small to widen it
+        assert_eq!(
+            displaced(&[3.0, 1.5 * a, 1.0], &[0.0, 2.5 * a, 1.0]),
+            [false; 3]
+        );
+        // a large residual widens it up to 3 × the allowance, no further
+        assert_eq!(
+            displaced(&[3.0, 2.5 * a, 1.0], &[0.0, 5.0, 1.0]),
+            [false, true, false]
+        );
+        assert_eq!(
+            displaced(&[3.0, 3.5 * a, 1.0], &[0.0, 5.0, 1.0]),
+            [false; 3]
+        );
+        // nothing is displaced by a click that is not wrong
+        let targets = at(&[3.0, 0.5 * a, 1.0]);
+        let j = judged(&x, &[0.0, 5.0, 1.0], &targets);
+        assert_eq!(j.displaced(&[false; 3]), [false; 3]);
+    }
 }
