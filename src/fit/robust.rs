@@ -39,12 +39,14 @@
 //!   curled poses out of clean fits (mean distance up to 12% worse;
 //!   EXPERIMENTS.md).
 //! - It is *lonely* (no click that the detection fits within
-//!   [`NEIGHBOURHOOD`]) and one within [`LONELY_NEIGHBOURHOOD`] contradicts
-//!   it, whatever its residual: with nothing near it to hold it, the
-//!   detection bends the part under a lonely wrong click onto it, so its
-//!   residual is small (the Sumner cat, seed 2: a mis-click 0.25 of the
+//!   [`NEIGHBOURHOOD`]) and every such click within [`LONELY_NEIGHBOURHOOD`]
+//!   contradicts it, whatever its residual: with nothing near it to hold
+//!   it, the detection bends the part under a lonely wrong click onto it, so
+//!   its residual is small (the Sumner cat, seed 2: a mis-click 0.25 of the
 //!   diagonal from the nearest click, left with a residual of 1.6% of the
-//!   spread).
+//!   spread). Every one, not one: limbs stretch between farther clicks (on
+//!   the synthetic animal a good lonely click was 1.84 times its distance on
+//!   the template from one of its five witnesses, within it from the others).
 //! - It is *displaced*: its pixel lies where the fit puts another click,
 //!   one found wrong and far from it on the template ([`DISPLACED`]). Two
 //!   swapped clicks are two wrong clicks, but often only one is contradicted;
@@ -241,8 +243,8 @@ enum Contradicted {
     No,
     /// by a witness within [`NEIGHBOURHOOD`]
     Near,
-    /// by one within [`LONELY_NEIGHBOURHOOD`], no witness being nearer than
-    /// [`NEIGHBOURHOOD`]
+    /// by every witness within [`LONELY_NEIGHBOURHOOD`], none being nearer
+    /// than [`NEIGHBOURHOOD`]
     Lonely,
 }
 
@@ -298,13 +300,15 @@ impl<'a> Judged<'a> {
                     } else {
                         Contradicted::No
                     }
-                } else if (0..n)
-                    .filter_map(|j| near(j, LONELY_NEIGHBOURHOOD))
-                    .any(contradicts)
-                {
-                    Contradicted::Lonely
                 } else {
-                    Contradicted::No
+                    let mut far = (0..n)
+                        .filter_map(|j| near(j, LONELY_NEIGHBOURHOOD))
+                        .peekable();
+                    if far.peek().is_some() && far.all(contradicts) {
+                        Contradicted::Lonely
+                    } else {
+                        Contradicted::No
+                    }
                 }
             })
             .collect()
@@ -441,6 +445,13 @@ mod tests {
         assert_eq!(j.contradicted(&all), [Lonely, No, No]);
         // clicks that are not witnesses do not judge
         assert_eq!(j.contradicted(&[true, false, false]), [No, No, No]);
+        // every witness within the wider neighbourhood must contradict it:
+        // here click 3, 0.2 on the other side, agrees with it
+        let (x4, fitted4) = ([0.0, 0.25, 0.27, -0.2], [0.0, 2.5, 2.7, -2.0]);
+        let targets = at(&[-2.0, 2.5, 2.7, -2.0]);
+        let j = judged(&x4, &fitted4, &targets);
+        assert_eq!(j.contradicted(&[true; 4]), [No; 4]);
+        assert_eq!(j.contradicted(&[true, true, true, false])[0], Lonely);
         // beyond the wider neighbourhood nothing judges it
         let wrong = at(&[-5.0, 3.5, 3.7]);
         let j = judged(&[0.0, 0.35, 0.37], &[0.0, 3.5, 3.7], &wrong);
