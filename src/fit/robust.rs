@@ -47,6 +47,7 @@
 //!   spread). Every one, not one: limbs stretch between farther clicks (on
 //!   the synthetic animal a good lonely click was 1.84 times its distance on
 //!   the template from one of its five witnesses, within it from the others).
+//!   Once left out, it comes back only when none contradicts it.
 //! - It is *displaced*: its pixel lies where the fit puts another click,
 //!   one found wrong and far from it on the template ([`DISPLACED`]). Two
 //!   swapped clicks are two wrong clicks, but often only one is contradicted;
@@ -189,7 +190,7 @@ pub(super) fn kept_clicks(setup: &Setup, states: &[ImageState]) -> Result<Vec<Ve
                 .zip(&verdicts)
                 .map(|(c, v)| match c {
                     Contradicted::Near => v.suspect,
-                    Contradicted::Lonely => true,
+                    Contradicted::Lonely { all } => *all,
                     Contradicted::No => false,
                 })
                 .collect();
@@ -213,8 +214,9 @@ pub(super) fn kept_clicks(setup: &Setup, states: &[ImageState]) -> Result<Vec<Ve
 }
 
 /// Puts back, between the fit's steps, the clicks left out (weight 0) that
-/// no click the fit counts contradicts and that hold no left-out click's
-/// pixel, under the fit's `states`: the detection's cameras are rough, and
+/// no click the fit counts contradicts (a lonely click: not one of its
+/// witnesses, where leaving it out took all) and that hold no left-out
+/// click's pixel, under the fit's `states`: the detection's cameras are rough, and
 /// one that is a little too small makes a good click of a stretched pose
 /// look contradicted (on the Sumner cat, a camera 15% small left a good
 /// click out of a clean fit). A wrong click stays contradicted, or
@@ -243,9 +245,11 @@ enum Contradicted {
     No,
     /// by a witness within [`NEIGHBOURHOOD`]
     Near,
-    /// by every witness within [`LONELY_NEIGHBOURHOOD`], none being nearer
-    /// than [`NEIGHBOURHOOD`]
-    Lonely,
+    /// by witnesses within [`LONELY_NEIGHBOURHOOD`], none being nearer
+    /// than [`NEIGHBOURHOOD`]: by some of them, or by all
+    Lonely {
+        all: bool,
+    },
 }
 
 /// The clicks of one image under one state of the fit, for the tests of
@@ -301,11 +305,14 @@ impl<'a> Judged<'a> {
                         Contradicted::No
                     }
                 } else {
-                    let mut far = (0..n)
+                    let far: Vec<bool> = (0..n)
                         .filter_map(|j| near(j, LONELY_NEIGHBOURHOOD))
-                        .peekable();
-                    if far.peek().is_some() && far.all(contradicts) {
-                        Contradicted::Lonely
+                        .map(contradicts)
+                        .collect();
+                    if far.contains(&true) {
+                        Contradicted::Lonely {
+                            all: !far.contains(&false),
+                        }
                     } else {
                         Contradicted::No
                     }
@@ -442,16 +449,20 @@ mod tests {
         // (times the scale): beyond 1.3 × 2.5 + the allowance
         let wrong = at(&[-5.0, 2.5, 2.7]);
         let j = judged(&x, &fitted, &wrong);
-        assert_eq!(j.contradicted(&all), [Lonely, No, No]);
+        assert_eq!(j.contradicted(&all), [Lonely { all: true }, No, No]);
         // clicks that are not witnesses do not judge
         assert_eq!(j.contradicted(&[true, false, false]), [No, No, No]);
-        // every witness within the wider neighbourhood must contradict it:
-        // here click 3, 0.2 on the other side, agrees with it
+        // leaving it out takes every witness within the wider neighbourhood
+        // (coming back, none): here click 3, 0.2 on the other side, agrees
         let (x4, fitted4) = ([0.0, 0.25, 0.27, -0.2], [0.0, 2.5, 2.7, -2.0]);
         let targets = at(&[-2.0, 2.5, 2.7, -2.0]);
         let j = judged(&x4, &fitted4, &targets);
-        assert_eq!(j.contradicted(&[true; 4]), [No; 4]);
-        assert_eq!(j.contradicted(&[true, true, true, false])[0], Lonely);
+        assert_eq!(j.contradicted(&[true; 4])[0], Lonely { all: false });
+        assert_eq!(j.contradicted(&[true; 4])[1..], [No; 3]);
+        assert_eq!(
+            j.contradicted(&[true, true, true, false])[0],
+            Lonely { all: true }
+        );
         // beyond the wider neighbourhood nothing judges it
         let wrong = at(&[-5.0, 3.5, 3.7]);
         let j = judged(&[0.0, 0.35, 0.37], &[0.0, 3.5, 3.7], &wrong);
@@ -471,7 +482,10 @@ mod tests {
         let j = judged(&x, &fitted, &targets);
         assert_eq!(j.contradicted(&all), [No, No, No]);
         // without click 1 as a witness, click 0 is lonely and click 2 judges it
-        assert_eq!(j.contradicted(&[true, false, true])[0], Lonely);
+        assert_eq!(
+            j.contradicted(&[true, false, true])[0],
+            Lonely { all: true }
+        );
         // 1.5 from click 1's fitted pixel
         let targets = at(&[-0.5, 1.0, -2.5]);
         let j = judged(&x, &fitted, &targets);
