@@ -216,9 +216,9 @@ pub(super) fn kept_clicks(setup: &Setup, states: &[ImageState]) -> Result<Vec<Ve
 /// Puts back, between the fit's steps, the clicks left out (weight 0) that
 /// no click the fit counts contradicts (a lonely click: not one of its
 /// witnesses, where leaving it out took all) and that hold no left-out
-/// click's pixel, under the fit's `states`: the detection's cameras are rough, and
-/// one that is a little too small makes a good click of a stretched pose
-/// look contradicted (on the Sumner cat, a camera 15% small left a good
+/// click's pixel, under the fit's `states`: the detection's cameras are
+/// rough, and one that is a little too small makes a good click of a
+/// stretched pose look contradicted (on the Sumner cat, a camera 15% small left a good
 /// click out of a clean fit). A wrong click stays contradicted, or
 /// displaced, and stays out.
 pub(super) fn readmit(setup: &Setup, states: &[ImageState], weights: &mut [Vec<f64>]) {
@@ -227,8 +227,8 @@ pub(super) fn readmit(setup: &Setup, states: &[ImageState], weights: &mut [Vec<f
             continue;
         }
         let judged = Judged::of(setup, image, state);
-        let counted: Vec<bool> = weights.iter().map(|&w| w > 0.0).collect();
-        let left_out: Vec<bool> = counted.iter().map(|&c| !c).collect();
+        let left_out: Vec<bool> = weights.iter().map(|&w| w == 0.0).collect();
+        let counted: Vec<bool> = left_out.iter().map(|&l| !l).collect();
         let contradicted = judged.contradicted(&counted);
         let displaced = judged.displaced(&left_out);
         for ((w, c), d) in weights.iter_mut().zip(contradicted).zip(displaced) {
@@ -287,34 +287,32 @@ impl<'a> Judged<'a> {
         let n = self.at_rest.len();
         (0..n)
             .map(|k| {
-                let near = |j: usize, within: f64| {
-                    let d = (self.at_rest[j] - self.at_rest[k]).norm();
-                    (j != k && witnesses[j] && d <= within).then_some((j, d))
-                };
-                let contradicts = |(j, d): (usize, f64)| {
-                    (self.targets[k] - self.fitted[j]).norm()
-                        > self.scale * d * (1.0 + STRETCH) + ALLOWANCE * SPREAD
-                };
-                if (0..n).any(|j| near(j, NEIGHBOURHOOD).is_some()) {
-                    if (0..n)
-                        .filter_map(|j| near(j, NEIGHBOURHOOD))
-                        .any(contradicts)
-                    {
+                // the witnesses within the wider neighbourhood: their
+                // distance on the template, and whether they contradict k
+                let judging: Vec<(f64, bool)> = (0..n)
+                    .filter(|&j| j != k && witnesses[j])
+                    .map(|j| ((self.at_rest[j] - self.at_rest[k]).norm(), j))
+                    .filter(|&(d, _)| d <= LONELY_NEIGHBOURHOOD)
+                    .map(|(d, j)| {
+                        let allowed = self.scale * d * (1.0 + STRETCH) + ALLOWANCE * SPREAD;
+                        (d, (self.targets[k] - self.fitted[j]).norm() > allowed)
+                    })
+                    .collect();
+                let (near, far): (Vec<_>, Vec<_>) =
+                    judging.iter().partition(|&&(d, _)| d <= NEIGHBOURHOOD);
+                let contradicting = |v: &[&(f64, bool)]| v.iter().filter(|(_, c)| *c).count();
+                if !near.is_empty() {
+                    if contradicting(&near) > 0 {
                         Contradicted::Near
                     } else {
                         Contradicted::No
                     }
                 } else {
-                    let far: Vec<bool> = (0..n)
-                        .filter_map(|j| near(j, LONELY_NEIGHBOURHOOD))
-                        .map(contradicts)
-                        .collect();
-                    if far.contains(&true) {
-                        Contradicted::Lonely {
-                            all: !far.contains(&false),
-                        }
-                    } else {
-                        Contradicted::No
+                    match contradicting(&far) {
+                        0 => Contradicted::No,
+                        c => Contradicted::Lonely {
+                            all: c == far.len(),
+                        },
                     }
                 }
             })
