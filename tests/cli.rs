@@ -382,6 +382,33 @@ fn experiment_table1_on_a_small_synthetic_set_has_every_row_finite() {
         out.join("gt_map.json").to_str().unwrap(),
     ]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    // ... and what `fauna bench fit --set` fits: its 2 poses × 1 view
+    let o = fauna(&[
+        "bench",
+        "fit",
+        "--set",
+        out.to_str().unwrap(),
+        "--views",
+        "1",
+        "--mode",
+        "proposed",
+        "--target-tets",
+        "200",
+        "--steps",
+        "2",
+        "--max-iter",
+        "2",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let printed = String::from_utf8_lossy(&o.stdout);
+    assert!(printed.starts_with("fit 2 × "), "{printed}");
+    let energy: f64 = printed
+        .split("final energy ")
+        .nth(1)
+        .and_then(|rest| rest.split(',').next())
+        .and_then(|e| e.parse().ok())
+        .unwrap_or(f64::NAN);
+    assert!(energy.is_finite() && energy > 0.0, "{printed}");
 
     let o = fauna(&["experiment", "table1", "--set", "synth", "--clicks", "10"]);
     assert_eq!(o.status.code(), Some(1));

@@ -1,11 +1,13 @@
 //! `fauna bench …`: timings printed as figures (no timed tests).
 
+use super::experiment::load_set;
 use super::sumner_cat::sumner_cat;
 use anyhow::Result;
 use clap::{Args, Subcommand};
+use fauna::experiment::{make_views, Protocol};
 use fauna::fit::{fit, solver_for, FitJob, FitParams, Mode};
 use fauna::mesh::SurfaceMesh;
-use fauna::prepare::{prepare, Mesher, PrepareParams};
+use fauna::prepare::{prepare, ChildLimits, Mesher, PrepareParams};
 use fauna::solve::SolverKind;
 use fauna::synth::{generate, SynthParams};
 use std::path::PathBuf;
@@ -40,6 +42,15 @@ pub struct FitBench {
     /// Annotated synthetic images.
     #[arg(long, default_value_t = 1)]
     images: usize,
+    /// Fit the views of a pose set instead of the synthetic animal: a
+    /// directory holding `template.obj` and `gt/*.obj` (as `fauna experiment
+    /// table1 --set` reads it), `--views` random views of every pose with
+    /// Table 1's clicks (35 per view, seed 1).
+    #[arg(long, conflicts_with = "images")]
+    set: Option<PathBuf>,
+    /// Views per pose of `--set`.
+    #[arg(long, default_value_t = 2, requires = "set")]
+    views: usize,
     /// `prior` uses a constant prior bound of 1.3 on every tet.
     #[arg(long, default_value = "prior")]
     mode: Mode,
@@ -126,21 +137,39 @@ fn bench_prepare(args: &PrepareBench) -> Result<()> {
 }
 
 fn bench_fit(args: &FitBench) -> Result<()> {
-    let data = generate(&SynthParams {
-        images: args.images,
-        ..SynthParams::default()
-    })?;
     let params = PrepareParams {
         target_tets: args.target_tets,
         ..PrepareParams::default()
     };
-    let template = prepare(
-        &data.template.mesh,
-        None,
-        &params,
-        Mesher::InProcess,
-        Vec::new(),
-    )?;
+    let (mesh, annotations) = match &args.set {
+        None => {
+            let data = generate(&SynthParams {
+                images: args.images,
+                ..SynthParams::default()
+            })?;
+            (data.template.mesh, data.annotations)
+        }
+        Some(dir) => {
+            let set = load_set(dir)?;
+            let protocol = Protocol {
+                views: args.views,
+                ..Protocol::default()
+            };
+            let views = make_views(&set, &protocol)?;
+            (set.template, views.annotations)
+        }
+    };
+    // a set's template may be any mesh: TetGen runs in a child process
+    let (limits, cancel) = (ChildLimits::unlimited(), AtomicBool::new(false));
+    let mesher = match &args.set {
+        None => Mesher::InProcess,
+        Some(_) => Mesher::Child {
+            limits: &limits,
+            cancel: &cancel,
+        },
+    };
+    let template = prepare(&mesh, None, &params, mesher, Vec::new())?;
+    let images = annotations.images.len();
     let prior = vec![1.3; template.tets.tets.len()];
     let fit_params = FitParams {
         steps: args.steps,
@@ -149,7 +178,7 @@ fn bench_fit(args: &FitBench) -> Result<()> {
     };
     let job = FitJob {
         template: &template,
-        annotations: &data.annotations,
+        annotations: &annotations,
         mode: args.mode,
         prior: (args.mode == Mode::Prior).then_some(&prior[..]),
         params: &fit_params,
@@ -173,9 +202,10 @@ fn bench_fit(args: &FitBench) -> Result<()> {
     let seconds: Vec<f64> = solves.iter().map(|s| s.seconds).collect();
     let iterations: Vec<usize> = solves.iter().map(|s| s.iterations).collect();
     println!(
-        "fit {} × {} tets, mode {}, solver {name}: {:.1} s wall, peak memory {}, {} solves, {:.2} s per solve (max {:.2}), {:.1} solver iterations per solve (max {}), final energy {:.8}, max distortion / bound {:.6}",
-        args.images,
+        "fit {} × {} tets ({} surface vertices), mode {}, solver {name}: {:.1} s wall, peak memory {}, {} solves, {:.2} s per solve (max {:.2}), {:.1} solver iterations per solve (max {}), final energy {:.8}, max distortion / bound {:.6}",
+        images,
         template.tets.tets.len(),
+        template.surface.positions.len(),
         args.mode,
         wall,
         peak_memory().map_or("unknown".into(), |kb| format!("{:.0} MB", kb as f64 / 1024.0)),

@@ -192,7 +192,7 @@ fn run_table1(args: &Table1Args) -> Result<Table1> {
 }
 
 /// `template.obj` and `gt/*.obj` of `dir`, sorted by name.
-fn load_set(dir: &Path) -> Result<PoseSet> {
+pub(super) fn load_set(dir: &Path) -> Result<PoseSet> {
     let read = |path: &Path| {
         read_mesh(path, &ReadOptions::default())
             .map(|m| m.mesh)
