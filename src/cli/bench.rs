@@ -1,13 +1,14 @@
 //! `fauna bench …`: timings printed as figures (no timed tests).
 
 use super::experiment::load_set;
+use super::in_child_mesher;
 use super::sumner_cat::sumner_cat;
 use anyhow::Result;
 use clap::{Args, Subcommand};
 use fauna::experiment::{make_views, Protocol};
 use fauna::fit::{fit, solver_for, FitJob, FitParams, Mode};
 use fauna::mesh::SurfaceMesh;
-use fauna::prepare::{prepare, ChildLimits, Mesher, PrepareParams};
+use fauna::prepare::{prepare, Mesher, PrepareParams};
 use fauna::solve::SolverKind;
 use fauna::synth::{generate, SynthParams};
 use std::path::PathBuf;
@@ -141,13 +142,20 @@ fn bench_fit(args: &FitBench) -> Result<()> {
         target_tets: args.target_tets,
         ..PrepareParams::default()
     };
-    let (mesh, annotations) = match &args.set {
+    let (template, annotations) = match &args.set {
         None => {
             let data = generate(&SynthParams {
                 images: args.images,
                 ..SynthParams::default()
             })?;
-            (data.template.mesh, data.annotations)
+            let template = prepare(
+                &data.template.mesh,
+                None,
+                &params,
+                Mesher::InProcess,
+                Vec::new(),
+            )?;
+            (template, data.annotations)
         }
         Some(dir) => {
             let set = load_set(dir)?;
@@ -156,19 +164,13 @@ fn bench_fit(args: &FitBench) -> Result<()> {
                 ..Protocol::default()
             };
             let views = make_views(&set, &protocol)?;
-            (set.template, views.annotations)
+            // a set's template may be any mesh
+            let template = in_child_mesher(|mesher| {
+                prepare(&set.template, None, &params, mesher, Vec::new())
+            })?;
+            (template, views.annotations)
         }
     };
-    // a set's template may be any mesh: TetGen runs in a child process
-    let (limits, cancel) = (ChildLimits::unlimited(), AtomicBool::new(false));
-    let mesher = match &args.set {
-        None => Mesher::InProcess,
-        Some(_) => Mesher::Child {
-            limits: &limits,
-            cancel: &cancel,
-        },
-    };
-    let template = prepare(&mesh, None, &params, mesher, Vec::new())?;
     let images = annotations.images.len();
     let prior = vec![1.3; template.tets.tets.len()];
     let fit_params = FitParams {

@@ -1,19 +1,18 @@
 //! `fauna experiment …`: the paper's experiments on reproducible data.
 
-use super::create_dir;
 use super::eval::{metrics_header, metrics_row};
 use super::fit::MethodOptions;
+use super::{create_dir, in_child_mesher};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use fauna::experiment::{make_views, table1, PoseSet, Protocol, Table1, Views};
 use fauna::fit::output::write_fit;
 use fauna::fit::FitResult;
 use fauna::mesh::io::{read_mesh, write_obj, ReadOptions};
-use fauna::prepare::{prepare, ChildLimits, Mesher, PrepareParams};
+use fauna::prepare::{prepare, PrepareParams};
 use fauna::solve::SolverKind;
 use fauna::synth::gt_map_json;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
 
 #[derive(Debug, Subcommand)]
 pub enum ExperimentCommand {
@@ -92,23 +91,14 @@ fn run_table1(args: &Table1Args) -> Result<Table1> {
         swaps: args.swaps as usize,
     };
     let views = make_views(&set, &protocol)?;
-    // a set's template may be any mesh: TetGen runs in a child process
-    let limits = ChildLimits::unlimited();
-    let cancel = AtomicBool::new(false);
-    let template = prepare(
-        &set.template,
-        None,
-        &PrepareParams {
-            target_tets: args.target_tets as usize,
-            seed: args.seed,
-        },
-        Mesher::Child {
-            limits: &limits,
-            cancel: &cancel,
-        },
-        Vec::new(),
-    )
-    .context("preparing the template")?;
+    // a set's template may be any mesh
+    let params = PrepareParams {
+        target_tets: args.target_tets as usize,
+        seed: args.seed,
+    };
+    let template =
+        in_child_mesher(|mesher| prepare(&set.template, None, &params, mesher, Vec::new()))
+            .context("preparing the template")?;
     if let Some(out) = &args.out {
         write_views(out, &set, &views)?;
     }

@@ -224,6 +224,17 @@ fn synth(out: &Path, options: &SynthOptions) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
+/// Runs `f` with a mesher that runs TetGen in a child process, without
+/// limits: TetGen may abort on a user's mesh, and the CLI has no deadline.
+pub(crate) fn in_child_mesher<T>(f: impl FnOnce(Mesher) -> T) -> T {
+    let limits = ChildLimits::unlimited();
+    let cancel = AtomicBool::new(false);
+    f(Mesher::Child {
+        limits: &limits,
+        cancel: &cancel,
+    })
+}
+
 pub(crate) fn run_prepare(
     template: &Path,
     out: &Path,
@@ -238,15 +249,10 @@ pub(crate) fn run_prepare(
         target_tets: options.target_tets,
         seed: options.seed,
     };
-    // TetGen may abort on a user's mesh: it runs in a child process
-    let limits = ChildLimits::unlimited();
-    let cancel = AtomicBool::new(false);
-    let mesher = Mesher::Child {
-        limits: &limits,
-        cancel: &cancel,
-    };
-    let prepared = prepare_template(MeshSource::File(template), &read, tets, &params, mesher)
-        .with_context(|| format!("preparing {}", template.display()))?;
+    let prepared = in_child_mesher(|mesher| {
+        prepare_template(MeshSource::File(template), &read, tets, &params, mesher)
+    })
+    .with_context(|| format!("preparing {}", template.display()))?;
     for w in &prepared.report.warnings {
         eprintln!("warning: {}: {w}", template.display());
     }
