@@ -457,10 +457,7 @@ fn memory_mib(pid: u32) -> Option<Memory> {
 fn start_server(dir: &std::path::Path, workers: u32) -> Result<(Child, String)> {
     let exe = std::env::current_exe().context("finding this executable")?;
     let tokens = dir.join("tokens");
-    std::fs::write(
-        &tokens,
-        &format!("read {READ_TOKEN}\nwrite {WRITE_TOKEN}\n"),
-    )?;
+    std::fs::write(&tokens, format!("read {READ_TOKEN}\nwrite {WRITE_TOKEN}\n"))?;
     let mut child = Command::new(exe)
         .arg("serve")
         .args(["--addr", "127.0.0.1:0", "--workers", &workers.to_string()])
