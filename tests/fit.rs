@@ -442,9 +442,9 @@ fn a_bounded_fit_does_not_depend_on_the_number_of_threads() {
 }
 
 /// The files of fixed fits, one per mode (two articulated views, 291 tets,
-/// 3 steps × 3 iterations, `robust` off), hash as they did since the outer
-/// loop's continuation and over-relaxed cameras (issue 20): the fits'
-/// results do not change under refactoring or new options that are off. The hashes are FNV-1a of
+/// 3 steps × 3 iterations, `robust` off), hash as they did when this test
+/// was written (before robust clicks): the fits' results do not change
+/// under refactoring or new options that are off. The hashes are FNV-1a of
 /// each file's bytes; progress.jsonl and report.json carry timings and are
 /// left out, and clicks.json is newer than the hashes.
 #[test]
@@ -492,42 +492,42 @@ fn fixed_fits_write_the_files_they_always_wrote() {
         }
     }
     let expected: &[&str] = &[
-        "unbounded/cameras.json 229890631380aa37",
+        "unbounded/cameras.json 0165c9fb50fda002",
         "unbounded/stiffness.glb cd4c17b5cf3dedec",
         "unbounded/stiffness.json 03db311a4d94381e",
-        "unbounded/view-0.glb 99e1ef6db9d9f369",
-        "unbounded/view-0.obj 46b23e1faa5a9196",
-        "unbounded/view-0.tets.json 2a98b6a299af6024",
-        "unbounded/view-1.glb 430bd8d2fcd115d1",
-        "unbounded/view-1.obj 75790503019fe541",
-        "unbounded/view-1.tets.json ef53e7458995b412",
-        "uniform/cameras.json b4fda8e304b833dd",
+        "unbounded/view-0.glb abc03a8f1a417aec",
+        "unbounded/view-0.obj e539afd2723d6cb0",
+        "unbounded/view-0.tets.json 54df02627098deb0",
+        "unbounded/view-1.glb 06df27c8f96ed52b",
+        "unbounded/view-1.obj ddfeb082321ba2d5",
+        "unbounded/view-1.tets.json 28ac439c2897812c",
+        "uniform/cameras.json 119fb480c06c6dc7",
         "uniform/stiffness.glb cd4c17b5cf3dedec",
         "uniform/stiffness.json 8d1097783c0a196a",
-        "uniform/view-0.glb 006ef945a32a48ee",
-        "uniform/view-0.obj d15010f5b6ba713d",
-        "uniform/view-0.tets.json c05bf376d3b3a647",
-        "uniform/view-1.glb 49afc9fbd815051d",
-        "uniform/view-1.obj da2a30b624c08cbd",
-        "uniform/view-1.tets.json 0506a74ba0eba96f",
-        "proposed/cameras.json d97507316e7ef69b",
-        "proposed/stiffness.glb e83b3630016ca300",
-        "proposed/stiffness.json 79738a789953f149",
-        "proposed/view-0.glb 3d0cee5244b31a02",
-        "proposed/view-0.obj 161d8911d86e2e27",
-        "proposed/view-0.tets.json 0dc848ac1631dc94",
-        "proposed/view-1.glb f95f0a5b61c34fa0",
-        "proposed/view-1.obj 457e05ce4f55b665",
-        "proposed/view-1.tets.json f68aecb24a0483fd",
-        "prior/cameras.json c1cf8ea09c1c3984",
+        "uniform/view-0.glb 1c01fc4045b26b54",
+        "uniform/view-0.obj c01e82ea06133498",
+        "uniform/view-0.tets.json 76238c9cf73a28f9",
+        "uniform/view-1.glb 4afea8e9ee8640e0",
+        "uniform/view-1.obj c83f576c291dd19b",
+        "uniform/view-1.tets.json 0475db5e64f3eca6",
+        "proposed/cameras.json da4f4c94a3898ec9",
+        "proposed/stiffness.glb 4233ce874405349c",
+        "proposed/stiffness.json 53a1adff1e73b1a8",
+        "proposed/view-0.glb 71d94ea9bbff199e",
+        "proposed/view-0.obj 2ee91d7700d792e9",
+        "proposed/view-0.tets.json 2145c9e27e65b4ac",
+        "proposed/view-1.glb 6e305a841c0a524f",
+        "proposed/view-1.obj a503ccb508fdaad3",
+        "proposed/view-1.tets.json 2c44e4d7f451d07b",
+        "prior/cameras.json 7aeef639c4ec5f68",
         "prior/stiffness.glb 8e25f7271a01b6c4",
         "prior/stiffness.json e67b2ab594e512da",
-        "prior/view-0.glb 7ef3708cc3ee0a5e",
-        "prior/view-0.obj 37ff6667d44705ee",
-        "prior/view-0.tets.json 0aa2539a6c0575ab",
-        "prior/view-1.glb bdfa54c13f9e796c",
-        "prior/view-1.obj 892d125dbf04fa8a",
-        "prior/view-1.tets.json b8be88e30763184d",
+        "prior/view-0.glb bc9dda6c1c4f21ad",
+        "prior/view-0.obj 17f5b7b1c6ef316e",
+        "prior/view-0.tets.json 08519013f7fb652c",
+        "prior/view-1.glb bd58d3455d019e05",
+        "prior/view-1.obj 3c0e157d6f2a2694",
+        "prior/view-1.tets.json c8846934cc3a0b71",
     ];
     assert_eq!(seen, expected, "the files of the fixed fits changed");
 }
@@ -643,14 +643,12 @@ fn a_wrong_click_is_left_out_and_flagged() {
             let (s, t) = (&a.images[0].surface, &b.images[0].surface);
             s.iter().zip(t).map(|(p, q)| (p - q).norm()).sum::<f64>() / s.len() as f64 / diagonal
         };
-        // the robust fit is the fit without the wrong click, up to where
-        // the two stop: the image is normalised by all of its clicks, and
-        // over-relaxed cameras move along the fit's shallow valley fast
-        // enough for that to show (0.6e-4–2.3e-3 of the diagonal apart;
-        // 0.6–2e-4 without the over-relaxation); the plain fit is far off
+        // the robust fit is the fit without the wrong click (up to the
+        // stopping points of the solves: the image is normalised by all of
+        // its clicks; 0.6–4e-4 of the diagonal apart), the plain one is far off
         let (near, far) = (gap(&robust, &reference), gap(&plain, &reference));
         eprintln!("{mode}: robust {near:.2e}, plain {far:.2e} from the fit without the click");
-        assert!(near < 3e-3 && far > 10.0 * near, "{mode}: {near} {far}");
+        assert!(near < 1e-3 && far > 10.0 * near, "{mode}: {near} {far}");
     }
 }
 

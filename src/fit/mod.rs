@@ -351,10 +351,8 @@ struct Pass {
 }
 
 /// Algorithm 1 over `schedule` from the rest pose: each step
-/// ([`step::run_step`]) runs outer iterations of cameras, rotations and one
-/// convex solve, and ends with a progress record. The fit's pass over a
-/// schedule of several steps uses continuation ([`step::continued`]); the
-/// detection pass, itself short and loose, does not.
+/// ([`step::run_step`]) runs up to `params.max_iter` outer iterations of
+/// cameras, rotations and one convex solve, and ends with a progress record.
 fn run_pass(
     setup: &Setup,
     schedule: &[Bounds],
@@ -401,20 +399,14 @@ fn run_pass(
         records: Vec::new(),
         statuses: Vec::new(),
     };
-    let continuation = !matches!(weighting, Weighting::Robust) && schedule.len() > 1;
     for (step, stage) in schedule.iter().enumerate() {
         let started = Instant::now();
-        let step_params = if continuation {
-            step::continued(params, step + 1 == schedule.len())
-        } else {
-            *params
-        };
         // how far along the schedule: the robust weights' scale follows it
         let along = step as f64 / (schedule.len().max(2) - 1) as f64;
         let end = step::run_step(
             setup,
             stage,
-            &step_params,
+            params,
             &|image: &ImageData, k: usize, vertices: &[Vec3]| {
                 camera(&weighting, image, k, vertices, along)
             },

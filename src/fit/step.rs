@@ -1,10 +1,6 @@
 //! One step of Algorithm 1 (docs/design.md §3.5): at one stage of the
 //! schedule, outer iterations of cameras, rotations and one convex solve
 //! until the step converges or runs out of iterations.
-//!
-//! Two things make the loop converge in fewer iterations than plain
-//! block-coordinate descent: continuation ([`continued`]) and the cameras'
-//! over-relaxation ([`CameraRelaxation`]).
 
 use super::{
     image_term, relative_change, FitError, FitParams, ImageData, ImageState, Setup, SolveStats,
@@ -12,7 +8,6 @@ use super::{
 use crate::camera::WeakPerspective;
 use crate::mesh::Vec3;
 use crate::solve::{Bounds, ConvexProblem, ConvexSolver, Energy, ImageTerm, SolveStatus};
-use nalgebra::UnitQuaternion;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -67,93 +62,6 @@ impl Accuracy {
     /// The step may end only after a solve at the floor.
     pub(super) fn at_floor(&self) -> bool {
         self.current <= self.floor
-    }
-}
-
-/// Continuation: the parameters of one step of a schedule of several. The
-/// steps before the last only carry the state toward the final bounds, so
-/// they stop at ten times the tolerance; the last one runs to the
-/// tolerance, with up to three times `max_iter` outer iterations.
-pub(super) fn continued(params: &FitParams, last: bool) -> FitParams {
-    if last {
-        FitParams {
-            max_iter: params.max_iter.saturating_mul(LAST_STEP_ITERATIONS),
-            ..*params
-        }
-    } else {
-        FitParams {
-            tolerance: params.tolerance * EARLY_STEP_TOLERANCE,
-            ..*params
-        }
-    }
-}
-
-/// The last step's outer iterations, in units of `max_iter`.
-const LAST_STEP_ITERATIONS: usize = 3;
-/// The tolerance of the steps before the last, in units of `tolerance`.
-const EARLY_STEP_TOLERANCE: f64 = 10.0;
-
-/// Over-relaxation of the cameras. Alternating the cameras and the shape
-/// crawls along a shallow valley, where a small turn of a camera trades
-/// against a bend of the animal and each alternation goes only a fraction
-/// of the way. So each refitted camera is taken ω times as far from the
-/// camera of the last solve as the fit moved it (along the rotation's
-/// geodesic, the scales' logarithm and the translation; at most
-/// [`MAX_TURN`] and a factor [`MAX_SCALING`] per iteration). A step starts
-/// at ω = [`OVER_RELAXATION`]; from its first outer iteration that raises
-/// the energy to its end, ω = 1, plain block-coordinate descent.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub(super) struct CameraRelaxation {
-    omega: f64,
-}
-
-/// ω at the start of a step.
-const OVER_RELAXATION: f64 = 3.0;
-/// The largest turn of an over-relaxed camera per iteration, radians.
-const MAX_TURN: f64 = 0.2;
-/// The largest factor on an over-relaxed camera's scales per iteration.
-const MAX_SCALING: f64 = 1.25;
-
-impl CameraRelaxation {
-    pub(super) fn start() -> CameraRelaxation {
-        CameraRelaxation {
-            omega: OVER_RELAXATION,
-        }
-    }
-
-    /// The camera of the next solve, from the one of the last solve and
-    /// the one fitted since.
-    pub(super) fn apply(
-        &self,
-        last: &WeakPerspective,
-        fitted: &WeakPerspective,
-    ) -> WeakPerspective {
-        if self.omega == 1.0 {
-            return *fitted;
-        }
-        // through the quaternion: the rotation's own angle is NaN for a
-        // product a rounding error away from the identity
-        let step =
-            UnitQuaternion::from_rotation_matrix(&(fitted.rotation * last.rotation.inverse()));
-        let turn = step.scaled_axis() * self.omega;
-        let turn = turn * (MAX_TURN / turn.norm().max(MAX_TURN));
-        WeakPerspective {
-            scale: [0, 1].map(|i| {
-                let factor = (fitted.scale[i] / last.scale[i]).powf(self.omega);
-                last.scale[i] * factor.clamp(1.0 / MAX_SCALING, MAX_SCALING)
-            }),
-            rotation: UnitQuaternion::new(turn).to_rotation_matrix() * last.rotation,
-            translation: [0, 1].map(|i| {
-                last.translation[i] + self.omega * (fitted.translation[i] - last.translation[i])
-            }),
-        }
-    }
-
-    /// After an outer iteration that did or did not raise the energy.
-    pub(super) fn follow(&mut self, energy_rose: bool) {
-        if energy_rose {
-            self.omega = 1.0;
-        }
     }
 }
 
@@ -212,7 +120,6 @@ pub(super) fn run_step(
         statuses: Vec::new(),
     };
     let mut accuracy = Accuracy::start(params);
-    let mut relaxation = CameraRelaxation::start();
     let outer = params.max_iter.max(1);
     for _ in 0..outer {
         if cancel.load(Ordering::Relaxed) {
@@ -220,9 +127,7 @@ pub(super) fn run_step(
         }
         end.iterations += 1;
         for (k, (state, image)) in pass.states.iter_mut().zip(&setup.images).enumerate() {
-            let fitted;
-            (fitted, state.weights) = camera(image, k, &state.vertices)?;
-            state.camera = relaxation.apply(&state.camera, &fitted);
+            (state.camera, state.weights) = camera(image, k, &state.vertices)?;
         }
         let terms: Vec<ImageTerm> = pass
             .states
@@ -257,7 +162,6 @@ pub(super) fn run_step(
         for (state, u) in pass.states.iter_mut().zip(solution.vertices) {
             state.vertices = u;
         }
-        relaxation.follow(previous_energy.is_some_and(|e| pass.energy.total > e));
         let energy_change = energy_change(previous_energy, pass.energy.total);
         previous_energy = Some(pass.energy.total);
         if converged(change, energy_change, params.tolerance, &accuracy) {
@@ -272,7 +176,6 @@ pub(super) fn run_step(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Rotation3;
 
     fn params() -> FitParams {
         FitParams {
@@ -317,55 +220,6 @@ mod tests {
         assert!(!converged(1e-4, 1e-4, p.tolerance, &loose));
         // the tolerance is strict
         assert!(!converged(p.tolerance, p.tolerance, p.tolerance, &tight));
-    }
-
-    #[test]
-    fn continuation_loosens_the_early_steps_and_lengthens_the_last() {
-        let p = params();
-        let early = continued(&p, false);
-        assert_eq!((early.tolerance, early.max_iter), (1e-2, p.max_iter));
-        let last = continued(&p, true);
-        assert_eq!(
-            (last.tolerance, last.max_iter),
-            (p.tolerance, 3 * p.max_iter)
-        );
-    }
-
-    fn camera(angle: f64, scale: f64, tx: f64) -> WeakPerspective {
-        WeakPerspective {
-            scale: [scale, 2.0 * scale],
-            rotation: Rotation3::from_axis_angle(&Vec3::y_axis(), angle),
-            translation: [tx, -tx],
-        }
-    }
-
-    #[test]
-    fn an_over_relaxed_camera_goes_three_times_as_far_within_its_limits() {
-        let relaxation = CameraRelaxation::start();
-        let last = camera(0.1, 1.0, 0.0);
-        let next = relaxation.apply(&last, &camera(0.11, 1.01, 0.5));
-        assert!((next.rotation.angle_to(&camera(0.13, 1.0, 0.0).rotation)).abs() < 1e-12);
-        assert!((next.scale[0] - 1.01f64.powi(3)).abs() < 1e-12);
-        assert!((next.scale[1] - 2.0 * 1.01f64.powi(3)).abs() < 1e-12);
-        assert_eq!(next.translation, [1.5, -1.5]);
-        // a large move is cut to the limits
-        let far = relaxation.apply(&last, &camera(0.5, 2.0, 0.0));
-        assert!((far.rotation.angle_to(&last.rotation) - MAX_TURN).abs() < 1e-12);
-        assert!((far.scale[0] - MAX_SCALING).abs() < 1e-12);
-        let near = relaxation.apply(&last, &camera(0.1, 0.5, 0.0));
-        assert!((near.scale[0] - 1.0 / MAX_SCALING).abs() < 1e-12);
-    }
-
-    #[test]
-    fn the_relaxation_ends_with_the_first_rise_of_the_energy() {
-        let mut relaxation = CameraRelaxation::start();
-        let (last, fitted) = (camera(0.1, 1.0, 0.0), camera(0.12, 1.1, 0.3));
-        relaxation.follow(false);
-        assert_ne!(relaxation.apply(&last, &fitted), fitted);
-        relaxation.follow(true);
-        assert_eq!(relaxation.apply(&last, &fitted), fitted);
-        relaxation.follow(false); // for the rest of the step
-        assert_eq!(relaxation.apply(&last, &fitted), fitted);
     }
 
     #[test]
