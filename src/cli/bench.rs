@@ -142,20 +142,13 @@ fn bench_fit(args: &FitBench) -> Result<()> {
         target_tets: args.target_tets,
         ..PrepareParams::default()
     };
-    let (template, annotations) = match &args.set {
+    let (mesh, annotations) = match &args.set {
         None => {
             let data = generate(&SynthParams {
                 images: args.images,
                 ..SynthParams::default()
             })?;
-            let template = prepare(
-                &data.template.mesh,
-                None,
-                &params,
-                Mesher::InProcess,
-                Vec::new(),
-            )?;
-            (template, data.annotations)
+            (data.template.mesh, data.annotations)
         }
         Some(dir) => {
             let set = load_set(dir)?;
@@ -164,13 +157,15 @@ fn bench_fit(args: &FitBench) -> Result<()> {
                 ..Protocol::default()
             };
             let views = make_views(&set, &protocol)?;
-            // a set's template may be any mesh
-            let template = in_child_mesher(|mesher| {
-                prepare(&set.template, None, &params, mesher, Vec::new())
-            })?;
-            (template, views.annotations)
+            (set.template, views.annotations)
         }
     };
+    let prepare_with = |mesher: Mesher| prepare(&mesh, None, &params, mesher, Vec::new());
+    // a set's template may be any mesh: TetGen runs in a child process
+    let template = match &args.set {
+        None => prepare_with(Mesher::InProcess),
+        Some(_) => in_child_mesher(prepare_with),
+    }?;
     let images = annotations.images.len();
     let prior = vec![1.3; template.tets.tets.len()];
     let fit_params = FitParams {
