@@ -6,7 +6,8 @@ info:
     Templates, annotation sets, fitting jobs, their progress and results, and
     species priors (Kanazawa et al. 2016, docs/design.md §4). Every resource is
     under /v1. With a token file, /v1 routes need `Authorization: Bearer
-    TOKEN`: a read token may GET, everything else needs a write token.
+    TOKEN`: a read token may GET and preview, everything else needs a
+    write token.
     Errors are `{"error": {"code", "message", "details"}}`.
   license:
     name: MIT OR Apache-2.0
@@ -221,6 +222,44 @@ paths:
               schema: { $ref: "#/components/schemas/TetMesh" }
         "401": { $ref: "#/components/responses/Error" }
         "404": { $ref: "#/components/responses/Error" }
+  /v1/templates/{id}/preview:
+    parameters:
+      - $ref: "#/components/parameters/id"
+    post:
+      tags: [templates]
+      summary: A live preview of one image's fit, for an annotator while clicking.
+      description: |
+        Fits one image's clicks with a species prior (the `prior` mode's
+        problem, from the rest pose) on a coarse tet mesh kept for previews
+        (about 200 tets, prepared with the template) with a short schedule,
+        and answers at once: it runs on threads of its own, never behind
+        queued jobs, and stops when the client goes away. A read token may
+        call it; nothing is stored.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: { $ref: "#/components/schemas/PreviewRequest" }
+      responses:
+        "200":
+          description: The fitted camera, the deformed surface and each click's verdict.
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/Preview" }
+        "400": { $ref: "#/components/responses/Error" }
+        "401": { $ref: "#/components/responses/Error" }
+        "404": { $ref: "#/components/responses/Error" }
+        "413": { $ref: "#/components/responses/Error" }
+        "415": { $ref: "#/components/responses/Error" }
+        "422":
+          description: |
+            `invalid_annotations` (the clicks, listed in `details.issues`),
+            `invalid_body`, `prior_mismatch` (a prior of another template)
+            or `preview_failed` (no camera fits the clicks).
+          content:
+            application/json:
+              schema: { $ref: "#/components/schemas/Error" }
+        "503": { $ref: "#/components/responses/Error" }
   /v1/templates/{id}/annotations:
     parameters:
       - $ref: "#/components/parameters/id"
@@ -618,7 +657,8 @@ components:
         missing_mesh, invalid_annotations, invalid_photo, annotation_set_mismatch,
         invalid_image_ids, duplicate_image_ids, invalid_mode, invalid_solver, solver_unavailable,
         invalid_params, missing_prior, unexpected_prior, prior_mismatch,
-        not_a_proposed_job, mesh_not_tetrahedralisable; 500 internal; 503
+        not_a_proposed_job, mesh_not_tetrahedralisable, preview_failed;
+        500 internal; 503
         timeout, not_ready (details.reason "disk_full" when the disk is
         nearly full), busy (with Retry-After: as many uploads as the server
         prepares at once are being prepared), mesh_limit (the tet mesher
@@ -754,18 +794,20 @@ components:
         images:
           type: array
           minItems: 1
-          items:
-            type: object
-            required: [id, clicks]
-            properties:
-              id: { $ref: "#/components/schemas/ImageId" }
-              width: { type: integer, minimum: 0, maximum: 4294967295 }
-              height: { type: integer, minimum: 0, maximum: 4294967295 }
-              clicks:
-                type: array
-                description: At least as many as a camera fit needs.
-                minItems: 6
-                items: { $ref: "#/components/schemas/Click" }
+          items: { $ref: "#/components/schemas/AnnotatedImage" }
+    AnnotatedImage:
+      type: object
+      description: One image of annotations.json and its clicks.
+      required: [id, clicks]
+      properties:
+        id: { $ref: "#/components/schemas/ImageId" }
+        width: { type: integer, minimum: 0, maximum: 4294967295 }
+        height: { type: integer, minimum: 0, maximum: 4294967295 }
+        clicks:
+          type: array
+          description: At least as many as a camera fit needs.
+          minItems: 6
+          items: { $ref: "#/components/schemas/Click" }
     AnnotationSet:
       type: object
       additionalProperties: false
@@ -1018,19 +1060,80 @@ components:
               id: { type: string }
               clicks:
                 type: array
-                items:
-                  type: object
-                  additionalProperties: false
-                  required: [index, x, y, fitted_x, fitted_y, residual_px, weight, suspect]
-                  properties:
-                    index: { type: integer, minimum: 0, description: "The click's index among its image's clicks, as submitted." }
-                    x: { type: number }
-                    y: { type: number }
-                    fitted_x: { type: number, description: The pixel of the clicked surface point under the final camera and deformation. }
-                    fitted_y: { type: number }
-                    residual_px: { type: number, minimum: 0 }
-                    weight: { type: number, minimum: 0, maximum: 1, description: "The click's share of λ in the fit (0: left out as wrong; 1 without robust)." }
-                    suspect: { type: boolean, description: The fit could not reconcile this click with the others; check it. }
+                items: { $ref: "#/components/schemas/ClickVerdict" }
+    ClickVerdict:
+      type: object
+      description: The fit's verdict on one click.
+      additionalProperties: false
+      required: [index, x, y, fitted_x, fitted_y, residual_px, weight, suspect]
+      properties:
+        index: { type: integer, minimum: 0, description: "The click's index among its image's clicks, as submitted." }
+        x: { type: number }
+        y: { type: number }
+        fitted_x: { type: number, description: The pixel of the clicked surface point under the final camera and deformation. }
+        fitted_y: { type: number }
+        residual_px: { type: number, minimum: 0 }
+        weight: { type: number, minimum: 0, maximum: 1, description: "The click's share of λ in the fit (0: left out as wrong; 1 without robust)." }
+        suspect: { type: boolean, description: The fit could not reconcile this click with the others; check it. }
+    Camera:
+      type: object
+      description: >-
+        A weak-perspective camera, template units → pixels:
+        (u, v) = (sx r₀·X + tx, sy r₁·X + ty) for the rows r of `rotation`;
+        r₂ is the direction of view.
+      additionalProperties: false
+      required: [scale, rotation, translation]
+      properties:
+        scale: { type: array, items: { type: number }, minItems: 2, maxItems: 2 }
+        rotation:
+          type: array
+          description: Row-major, a proper rotation.
+          minItems: 3
+          maxItems: 3
+          items: { type: array, items: { type: number }, minItems: 3, maxItems: 3 }
+        translation: { type: array, items: { type: number }, minItems: 2, maxItems: 2 }
+    PreviewRequest:
+      type: object
+      additionalProperties: false
+      required: [image]
+      properties:
+        image: { $ref: "#/components/schemas/AnnotatedImage" }
+        prior_id:
+          type: [integer, "null"]
+          format: int64
+          description: >-
+            The prior that bounds the fit; absent or null: the template's
+            newest prior, or the fixed bound when it has none.
+    Preview:
+      type: object
+      additionalProperties: false
+      required: [prior_id, bound, tets, camera, surface, clicks, reprojection_rmse_px, seconds]
+      properties:
+        prior_id: { type: [integer, "null"], description: The prior that bounded the fit. }
+        bound:
+          type: [number, "null"]
+          description: Without a prior, every tet's bound max(‖A‖, ‖A⁻¹‖) (the `uniform` mode's last).
+        tets: { type: integer, minimum: 1, description: The tets of the preview's coarse tet mesh. }
+        camera: { $ref: "#/components/schemas/Camera" }
+        surface:
+          type: object
+          additionalProperties: false
+          required: [vertices, positions]
+          properties:
+            vertices: { type: integer, minimum: 0 }
+            positions:
+              type: string
+              contentEncoding: base64
+              description: >-
+                The deformed template surface: `vertices` × (x, y, z)
+                little-endian float32, template units, in the template's
+                vertex order (its faces are mesh.glb's).
+        clicks:
+          type: array
+          description: One verdict per click, in the order sent.
+          items: { $ref: "#/components/schemas/ClickVerdict" }
+        reprojection_rmse_px: { type: number, minimum: 0 }
+        seconds: { type: number, minimum: 0, description: The server's time on this preview (not waiting for a thread). }
     Stiffness:
       type: object
       description: stiffness.json (docs/design.md §2).

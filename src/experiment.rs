@@ -20,7 +20,7 @@ use crate::mesh::{SurfaceMesh, Vec3};
 use crate::prepare::PreparedTemplate;
 use crate::solve::{SolveError, SolverKind};
 use crate::spatial::kmeans;
-use crate::synth::{generate, views, SynthError, SynthParams};
+use crate::synth::{sample_poses, views, SynthError, Template};
 use rand::rngs::ChaCha8Rng;
 use rand::seq::{index, SliceRandom};
 use rand::{Rng, RngExt, SeedableRng};
@@ -43,15 +43,21 @@ pub struct PoseSet {
 impl PoseSet {
     /// The procedural quadruped and `poses` random poses of it (`pose-00`, …).
     pub fn synthetic(poses: usize, seed: u64) -> Result<PoseSet, SynthError> {
-        let data = generate(&SynthParams {
-            seed,
-            images: poses,
-            clicks: annotations::MIN_CLICKS,
-            ..SynthParams::default()
-        })?;
+        PoseSet::synthetic_in_detail(poses, seed, 1)
+    }
+
+    /// The procedural quadruped polygonised `detail` times finer
+    /// ([`Template::quadruped_in_detail`]) and `poses` random poses of it.
+    pub fn synthetic_in_detail(
+        poses: usize,
+        seed: u64,
+        detail: u32,
+    ) -> Result<PoseSet, SynthError> {
+        let template = Template::quadruped_in_detail(detail)?;
+        let posed = sample_poses(&template, poses, seed);
         Ok(PoseSet {
-            template: data.template.mesh,
-            poses: data.poses.into_iter().map(|p| (p.name, p.mesh)).collect(),
+            template: template.mesh,
+            poses: posed.into_iter().map(|p| (p.name, p.mesh)).collect(),
         })
     }
 

@@ -19,6 +19,8 @@
 //!   (eqn:opt_convex) and its solvers: sparse least squares (`unbounded`),
 //!   fauna's ADMM (the default) and Clarabel's SDP (feature `sdp`);
 //! - [`fit`]: Algorithm 1, the modes and schedules, and the fit's artefacts;
+//! - [`preview`]: one image's quick `prior` fit on a coarse tet mesh, for
+//!   the annotator's live preview;
 //! - [`eval`]: the Table-1 metrics against vertex-aligned ground truth (§6);
 //! - [`experiment`]: the synthetic-view protocol of §6 and Table 1;
 //! - [`render`]: a small software rasteriser for pictures of fits;
@@ -38,6 +40,7 @@ pub mod fsutil;
 pub mod mat3;
 pub mod mesh;
 pub mod prepare;
+pub mod preview;
 pub mod render;
 pub mod robust;
 pub mod segment;

@@ -1,6 +1,8 @@
 //! The web UI end to end in headless Chromium (web/e2e/walkthrough.mjs,
 //! Playwright): a real `fauna serve` on loopback with a fresh database, a
-//! write token and a `fauna synth` dataset. Skipped, saying so, when Chromium or the e2e
+//! write token and a `fauna synth` dataset; Annotate's preview fits
+//! (`POST /v1/templates/{id}/preview`) and the fitted meshes laid over the
+//! photos included. Skipped, saying so, when Chromium or the e2e
 //! packages (`npm ci` in web/e2e) are absent.
 
 #![cfg(all(feature = "service", feature = "tetgen"))]

@@ -36,6 +36,11 @@ pub enum BenchCommand {
     /// unexpected answers, latency, the server's memory, a clean stop.
     #[cfg(feature = "service")]
     Soak(super::bench_soak::SoakBench),
+    /// The live preview as an annotator meets it, on an in-process server
+    /// with training fits running: latency from request to response, and
+    /// how far the preview lies from the full `prior` fit.
+    #[cfg(feature = "service")]
+    Preview(super::bench_preview::PreviewBench),
 }
 
 #[derive(Debug, Args)]
@@ -88,6 +93,8 @@ pub fn run(command: BenchCommand) -> Result<()> {
         BenchCommand::Serve(args) => super::bench_serve::run(&args),
         #[cfg(feature = "service")]
         BenchCommand::Soak(args) => super::bench_soak::run(&args),
+        #[cfg(feature = "service")]
+        BenchCommand::Preview(args) => super::bench_preview::run(&args),
     }
 }
 

@@ -8,7 +8,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use fauna::mesh::io::obj_string;
 use fauna::service::client::Client;
-use fauna::service::{self, Config};
+use fauna::service::{self, Config, Server};
 use fauna::synth::{generate, SynthParams};
 use serde_json::json;
 use std::time::{Duration, Instant};
@@ -34,7 +34,7 @@ pub struct ServeBench {
     target_tets: usize,
 }
 
-fn check(reply: &fauna::service::client::Reply, status: u16, what: &str) -> Result<()> {
+pub(super) fn check(reply: &fauna::service::client::Reply, status: u16, what: &str) -> Result<()> {
     if reply.status != status {
         bail!(
             "{what}: status {} ({})",
@@ -45,7 +45,7 @@ fn check(reply: &fauna::service::client::Reply, status: u16, what: &str) -> Resu
     Ok(())
 }
 
-fn percentile(sorted: &[Duration], p: f64) -> Duration {
+pub(super) fn percentile(sorted: &[Duration], p: f64) -> Duration {
     if sorted.is_empty() {
         return Duration::ZERO;
     }
@@ -59,16 +59,23 @@ pub fn run(args: &ServeBench) -> Result<()> {
     runtime.block_on(bench(args))
 }
 
-async fn bench(args: &ServeBench) -> Result<()> {
+/// An in-process server on a temporary database and data directory (kept
+/// while the returned directory lives) with `workers` workers, and a client.
+pub(super) async fn start_server(workers: usize) -> Result<(tempfile::TempDir, Server, Client)> {
     let dir = tempfile::tempdir()?;
     let mut config = Config::new(
         "127.0.0.1:0".parse()?,
         dir.path().join("fauna.db"),
         dir.path().join("data"),
     );
-    config.workers = args.fits.max(1);
+    config.workers = workers.max(1);
     let server = service::start(config).await?;
     let client = Client::new(&format!("http://{}", server.addr));
+    Ok((dir, server, client))
+}
+
+async fn bench(args: &ServeBench) -> Result<()> {
+    let (_dir, server, client) = start_server(args.fits).await?;
     let data = generate(&SynthParams {
         images: 4,
         ..SynthParams::default()

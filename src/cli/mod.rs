@@ -4,6 +4,8 @@ mod bench;
 #[cfg(feature = "sdp")]
 mod bench_compare;
 #[cfg(feature = "service")]
+mod bench_preview;
+#[cfg(feature = "service")]
 mod bench_serve;
 #[cfg(feature = "service")]
 mod bench_soak;

@@ -54,6 +54,10 @@ pub struct ServeArgs {
     /// Uploads prepared at once; beyond, 503 `busy` with Retry-After.
     #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=64))]
     max_concurrent_prepares: u32,
+    /// Threads of the live previews (`POST /v1/templates/{id}/preview`),
+    /// which never wait behind the fits; previews beyond them wait their turn.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=64))]
+    preview_threads: u32,
 }
 
 pub fn run(args: &ServeArgs) -> Result<()> {
@@ -83,6 +87,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     config.mesher.wall = Some(Duration::from_secs(args.prepare_timeout_secs));
     config.mesher.memory_bytes = Some(args.prepare_memory_mb << 20);
     config.max_concurrent_prepares = args.max_concurrent_prepares as usize;
+    config.preview_threads = args.preview_threads as usize;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()

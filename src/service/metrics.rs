@@ -1,5 +1,6 @@
 //! `/metrics` in the Prometheus text format: HTTP requests by route and
-//! status, a histogram of fit seconds, and (read at scrape time) jobs by state.
+//! status, a histogram of fit seconds, live previews by outcome, and (read
+//! at scrape time) jobs by state.
 
 use super::db::jobs::JobStatus;
 use std::collections::BTreeMap;
@@ -12,6 +13,7 @@ const FIT_BUCKETS: [f64; 10] = [0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0, 900
 pub struct Metrics {
     requests: Mutex<BTreeMap<(String, String, u16), u64>>,
     fits: Mutex<Histogram>,
+    previews: Mutex<BTreeMap<&'static str, u64>>,
 }
 
 #[derive(Default)]
@@ -41,6 +43,14 @@ impl Metrics {
         }
     }
 
+    /// A live preview ended: `answered`, `refused` (its input) or
+    /// `cancelled` (its client went away).
+    pub fn preview(&self, outcome: &'static str) {
+        if let Ok(mut map) = self.previews.lock() {
+            *map.entry(outcome).or_default() += 1;
+        }
+    }
+
     /// The metrics, with `jobs` counted by state.
     pub fn render(&self, jobs: &[(JobStatus, i64)]) -> String {
         let mut out = String::new();
@@ -57,6 +67,12 @@ impl Metrics {
             let _ = writeln!(out, "fauna_fit_seconds_bucket{{le=\"+Inf\"}} {}", h.count);
             let _ = writeln!(out, "fauna_fit_seconds_sum {}", h.sum);
             let _ = writeln!(out, "fauna_fit_seconds_count {}", h.count);
+        }
+        out.push_str("# HELP fauna_previews_total Live previews by outcome.\n# TYPE fauna_previews_total counter\n");
+        if let Ok(map) = self.previews.lock() {
+            for (outcome, n) in map.iter() {
+                let _ = writeln!(out, "fauna_previews_total{{outcome=\"{outcome}\"}} {n}");
+            }
         }
         out.push_str("# HELP fauna_http_requests_total HTTP requests by route and status.\n# TYPE fauna_http_requests_total counter\n");
         if let Ok(map) = self.requests.lock() {

@@ -87,6 +87,7 @@ pub async fn start(config: Config) -> anyhow::Result<Server> {
     let addr = listener.local_addr()?;
     let (stop, shutdown) = watch::channel(false);
     let prepares = Arc::new(Semaphore::new(config.max_concurrent_prepares));
+    let preview_threads = config.preview_threads.max(1);
     let state = Arc::new(AppState {
         config,
         db,
@@ -98,6 +99,9 @@ pub async fn start(config: Config) -> anyhow::Result<Server> {
         fit_pool: pool::fit_pool().context("starting the fit threads")?,
         shutdown,
         prepares,
+        preview_pool: pool::preview_pool(preview_threads)
+            .context("starting the preview threads")?,
+        previews: Arc::new(Semaphore::new(preview_threads)),
     });
     if state.config.tokens.is_none() {
         tracing::warn!("no --token-file: no authentication, serving on loopback only");

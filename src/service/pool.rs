@@ -1,7 +1,8 @@
 //! The threads fits run on: a rayon pool whose threads have the lowest
 //! scheduling priority, so that the API's threads run first whenever they
 //! have work. Fits are CPU-bound for minutes; a request must be answered in
-//! milliseconds while they run (issue 5).
+//! milliseconds while they run (issue 5). The live previews have a pool of
+//! their own at the default priority (issue 21).
 
 /// The nice value of a fit thread (Linux: 19 is the lowest priority).
 pub const FIT_NICENESS: i32 = 19;
@@ -13,6 +14,15 @@ pub fn fit_pool() -> Result<rayon::ThreadPool, rayon::ThreadPoolBuildError> {
     rayon::ThreadPoolBuilder::new()
         .thread_name(|i| format!("fauna-fit-{i}"))
         .start_handler(|_| lower_this_threads_priority())
+        .build()
+}
+
+/// The live previews' threads (`threads` of them), at the default priority:
+/// a preview answers a user who is clicking, so it runs before the fits.
+pub fn preview_pool(threads: usize) -> Result<rayon::ThreadPool, rayon::ThreadPoolBuildError> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|i| format!("fauna-preview-{i}"))
         .build()
 }
 

@@ -35,6 +35,8 @@ pub struct Config {
     pub mesher: ChildLimits,
     /// Uploads prepared at once; beyond, 503 `busy` with Retry-After.
     pub max_concurrent_prepares: usize,
+    /// Threads of the live previews ([`super::pool::preview_pool`]).
+    pub preview_threads: usize,
 }
 
 impl Config {
@@ -58,6 +60,7 @@ impl Config {
                 ..ChildLimits::unlimited()
             },
             max_concurrent_prepares: 2,
+            preview_threads: 2,
         }
     }
 }
@@ -85,6 +88,11 @@ pub struct AppState {
     pub shutdown: watch::Receiver<bool>,
     /// One permit per upload being prepared (`Config::max_concurrent_prepares`).
     pub prepares: Arc<Semaphore>,
+    /// Where the live previews run, at the default priority: ahead of the fits.
+    pub preview_pool: rayon::ThreadPool,
+    /// One permit per preview thread: a preview waits for one, so that it
+    /// never queues inside the pool behind previews whose clients left.
+    pub previews: Arc<Semaphore>,
 }
 
 impl AppState {

@@ -9,13 +9,19 @@
 //! prepared again from the stored mesh with the stored parameters, which
 //! gives the same bytes (preparation is deterministic), so a job's results
 //! are those `fauna fit --template <mesh> --target-tets N --seed S` writes.
+//! The same holds for a template's coarse tet mesh of the live previews
+//! ([`crate::preview`]) and for the priors' bounds carried onto it.
 
+use super::db::priors::PriorRow;
 use super::db::results::ResultFile;
 use super::db::templates::TemplateRow;
+use crate::fit::output::StiffnessFile;
 use crate::fsutil::write_atomic;
 use crate::mesh::io::{read_mesh_bytes, MeshError, MeshErrorKind, MeshFormat, ReadOptions};
 use crate::mesh::SurfaceMesh;
 use crate::prepare::{prepare, ChildLimits, Mesher, PrepareError, PrepareParams, PreparedTemplate};
+use crate::preview;
+use crate::tet::TetMesh;
 use sha2::{Digest, Sha256};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -26,6 +32,18 @@ use std::sync::{Arc, Mutex};
 pub fn free_bytes(path: &Path) -> std::io::Result<u64> {
     let stats = rustix::fs::statvfs(path)?;
     Ok(stats.f_bavail.saturating_mul(stats.f_frsize))
+}
+
+/// Why a stored prior cannot bound a preview.
+#[derive(Debug, thiserror::Error)]
+pub enum PreviewPriorError {
+    /// The file is unreadable or does not match its checksum.
+    #[error("the prior's file: {0}")]
+    Io(#[from] std::io::Error),
+    #[error("the prior's stiffness.json: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("the prior's stiffness.json has no finite bound ≥ 1 per tet")]
+    Bounds,
 }
 
 /// Why a stored template could not be read or prepared again.
@@ -42,9 +60,16 @@ pub enum TemplateError {
     Prepare(#[from] PrepareError),
 }
 
+/// Prepared templates by template id and target tets (the jobs' and the
+/// previews' tet meshes of one template).
+type PreparedCache = HashMap<(i64, usize), Arc<PreparedTemplate>>;
+/// Bounds of priors on their template's preview tets, by (template, prior).
+type BoundsCache = HashMap<(i64, i64), Arc<Vec<f64>>>;
+
 pub struct Store {
     root: PathBuf,
-    prepared: Mutex<HashMap<i64, Arc<PreparedTemplate>>>,
+    prepared: Mutex<PreparedCache>,
+    preview_bounds: Mutex<BoundsCache>,
     /// How a stored template is prepared again after a restart.
     mesher: ChildLimits,
 }
@@ -78,6 +103,7 @@ impl Store {
         Ok(Store {
             root: root.to_owned(),
             prepared: Mutex::new(HashMap::new()),
+            preview_bounds: Mutex::new(HashMap::new()),
             mesher,
         })
     }
@@ -140,7 +166,7 @@ impl Store {
 
     /// The template's surface as uploaded.
     pub fn surface(&self, t: &TemplateRow) -> Result<SurfaceMesh, TemplateError> {
-        if let Some(p) = self.cached(t.id) {
+        if let Some(p) = self.cached(t.id, t.target_tets as usize) {
             return Ok(p.surface.clone());
         }
         self.read_surface(t)
@@ -153,40 +179,105 @@ impl Store {
         Ok(read_mesh_bytes(&bytes, format, &ReadOptions::default())?.mesh)
     }
 
-    fn cached(&self, id: i64) -> Option<Arc<PreparedTemplate>> {
-        self.prepared.lock().ok()?.get(&id).cloned()
+    fn cached(&self, id: i64, target_tets: usize) -> Option<Arc<PreparedTemplate>> {
+        self.prepared.lock().ok()?.get(&(id, target_tets)).cloned()
     }
 
+    /// Keeps template `id`'s preparation with `prepared.report.target_tets`.
     pub fn cache(&self, id: i64, prepared: Arc<PreparedTemplate>) {
         if let Ok(mut map) = self.prepared.lock() {
-            map.insert(id, prepared);
+            map.insert((id, prepared.report.target_tets), prepared);
         }
     }
 
+    /// Drops everything cached of template `id`.
     pub fn forget(&self, id: i64) {
         if let Ok(mut map) = self.prepared.lock() {
-            map.remove(&id);
+            map.retain(|&(template, _), _| template != id);
+        }
+        if let Ok(mut map) = self.preview_bounds.lock() {
+            map.retain(|&(template, _), _| template != id);
         }
     }
 
-    /// The prepared template (blocking: may prepare it again after a restart).
+    /// The prepared template of the jobs (blocking: may prepare it again
+    /// after a restart).
     pub fn prepared(&self, t: &TemplateRow) -> Result<Arc<PreparedTemplate>, TemplateError> {
-        if let Some(p) = self.cached(t.id) {
+        self.prepared_with(
+            t,
+            &PrepareParams {
+                target_tets: t.target_tets as usize,
+                seed: t.seed as u64,
+            },
+        )
+    }
+
+    /// The template's coarse tet mesh of the live previews (blocking, as
+    /// [`Store::prepared`]).
+    pub fn preview_template(
+        &self,
+        t: &TemplateRow,
+    ) -> Result<Arc<PreparedTemplate>, TemplateError> {
+        self.prepared_with(t, &preview::prepare_params(t.seed as u64))
+    }
+
+    fn prepared_with(
+        &self,
+        t: &TemplateRow,
+        params: &PrepareParams,
+    ) -> Result<Arc<PreparedTemplate>, TemplateError> {
+        if let Some(p) = self.cached(t.id, params.target_tets) {
             return Ok(p);
         }
         let surface = self.read_surface(t)?;
-        let params = PrepareParams {
-            target_tets: t.target_tets as usize,
-            seed: t.seed as u64,
-        };
         let never = AtomicBool::new(false);
         let mesher = Mesher::Child {
             limits: &self.mesher,
             cancel: &never,
         };
-        let prepared = Arc::new(prepare(&surface, None, &params, mesher, Vec::new())?);
+        let prepared = Arc::new(prepare(&surface, None, params, mesher, Vec::new())?);
         self.cache(t.id, prepared.clone());
         Ok(prepared)
+    }
+
+    /// The bounds of prior `prior` on the preview tets `coarse` of template
+    /// `template` (blocking: reads the prior's file on first use).
+    pub fn preview_bounds(
+        &self,
+        template: i64,
+        prior: &PriorRow,
+        coarse: &PreparedTemplate,
+    ) -> Result<Arc<Vec<f64>>, PreviewPriorError> {
+        let key = (template, prior.id);
+        if let Some(b) = self
+            .preview_bounds
+            .lock()
+            .ok()
+            .and_then(|m| m.get(&key).cloned())
+        {
+            return Ok(b);
+        }
+        let bytes = self.read_checked(&prior.file, &prior.sha256)?;
+        let file: StiffnessFile = serde_json::from_slice(&bytes)?;
+        let fine = TetMesh {
+            vertices: file.rest_vertices.clone(),
+            tets: file.tets.clone(),
+        };
+        let usable = file.bound.len() == fine.tets.len()
+            && fine
+                .tets
+                .iter()
+                .flatten()
+                .all(|&v| (v as usize) < fine.vertices.len())
+            && file.bound.iter().all(|c| c.is_finite() && *c >= 1.0);
+        if !usable {
+            return Err(PreviewPriorError::Bounds);
+        }
+        let bounds = Arc::new(preview::coarse_bounds(&fine, &file.bound, &coarse.tets));
+        if let Ok(mut map) = self.preview_bounds.lock() {
+            map.insert(key, bounds.clone());
+        }
+        Ok(bounds)
     }
 
     /// Removes the attempt directories of job `job` numbered below `below`

@@ -90,10 +90,18 @@ impl Template {
     /// The procedural quadruped (independent of any seed): a closed,
     /// edge-manifold, outward-oriented, single-component surface.
     pub fn quadruped() -> Result<Template, SynthError> {
+        Template::quadruped_in_detail(1)
+    }
+
+    /// The procedural quadruped polygonised on a grid `detail` times finer
+    /// (about detail² times the vertices: 2 gives about 31,000), for
+    /// benchmarks on large templates.
+    pub fn quadruped_in_detail(detail: u32) -> Result<Template, SynthError> {
         let skeleton = Skeleton::quadruped();
         let body = body::Body::quadruped(&skeleton);
         let field = |p: &Vec3| body.field(p);
-        let raw = isosurface::marching_tetrahedra(field, &body.bounds(), GRID_SPACING);
+        let spacing = GRID_SPACING / detail.max(1) as f64;
+        let raw = isosurface::marching_tetrahedra(field, &body.bounds(), spacing);
         let mut mesh = topology::largest_component(&raw).0;
         isosurface::smooth_tangential(&mut mesh, &field, SMOOTHING_STEPS);
         check_surface(&mesh)?;
@@ -162,6 +170,21 @@ fn stream(seed: u64, purpose: u64, index: usize) -> ChaCha8Rng {
 const POSE_STREAM: u64 = 1;
 const VIEW_STREAM: u64 = 2;
 
+/// `count` random poses of `template` (`pose-00`, …), from `seed`.
+pub fn sample_poses(template: &Template, count: usize, seed: u64) -> Vec<PosedVariant> {
+    (0..count)
+        .map(|k| {
+            let pose = Pose::sample(&template.skeleton, &mut stream(seed, POSE_STREAM, k));
+            let mesh = pose.skin(&template.skeleton, &template.weights, &template.mesh);
+            PosedVariant {
+                name: format!("pose-{k:02}"),
+                pose,
+                mesh,
+            }
+        })
+        .collect()
+}
+
 /// Generates the template, `ceil(images / views_per_pose)` random poses and
 /// `images` annotated views (image `i` shows pose `i / views_per_pose`).
 /// Deterministic for given parameters.
@@ -194,17 +217,11 @@ pub fn generate(params: &SynthParams) -> Result<SynthDataset, SynthError> {
     }
     let noise = Normal::new(0.0, params.noise_px).expect("checked above");
 
-    let poses: Vec<PosedVariant> = (0..params.images.div_ceil(params.views_per_pose))
-        .map(|k| {
-            let pose = Pose::sample(&template.skeleton, &mut stream(params.seed, POSE_STREAM, k));
-            let mesh = pose.skin(&template.skeleton, &template.weights, &template.mesh);
-            PosedVariant {
-                name: format!("pose-{k:02}"),
-                pose,
-                mesh,
-            }
-        })
-        .collect();
+    let poses = sample_poses(
+        &template,
+        params.images.div_ceil(params.views_per_pose),
+        params.seed,
+    );
 
     let mut images = Vec::with_capacity(params.images);
     let mut cameras = Vec::with_capacity(params.images);

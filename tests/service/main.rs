@@ -8,6 +8,7 @@
 mod common;
 mod hardening;
 mod harness;
+mod preview;
 mod schemathesis;
 
 use common::spawn_server;
@@ -103,8 +104,8 @@ fn openapi_and_the_web_form_state_the_librarys_limits() {
             "the form's {field} is the query's"
         );
     }
-    let clicks = &doc["components"]["schemas"]["Annotations"]["properties"]["images"]["items"]
-        ["properties"]["clicks"];
+    let image = &doc["components"]["schemas"]["Annotations"]["properties"]["images"]["items"];
+    let clicks = &resolve(doc, image)["properties"]["clicks"];
     assert_eq!(clicks["minItems"], fauna::annotations::MIN_CLICKS);
     let form = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/web/ui/view-jobs.js"))
         .unwrap();

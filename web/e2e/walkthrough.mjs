@@ -3,8 +3,10 @@
 // by clicking pairs on the template and the photo, run a job while the
 // progress view updates, check the results' overlay and 3D view, store a
 // prior and inspect it; then fit a set with a deliberately wrong click, see
-// it flagged, and fix it into a new set. Any console error or page error
-// fails it.
+// it flagged, and fix it into a new set. Along the way, the preview fit that
+// Annotate lays over a photo follows a moved click, and Results lays each
+// image's fitted mesh over its photo. Any console error or page error fails
+// it.
 // Used by run.mjs (the test) and screenshots.mjs (docs/screenshots/).
 
 import { chromium } from 'playwright-core';
@@ -78,6 +80,141 @@ async function redAround(page, hook, points) {
   const at = await view.evaluate((v, pts) => pts.map((p) => v.toCanvas(p.x, p.y)), points);
   const canvas = await view.evaluateHandle((v) => v.canvas);
   return Promise.all(at.map(async (p) => ({ ...p, red: (await canvas.evaluate(SAMPLE_CANVAS, { ...p, r: 16 })).red })));
+}
+
+/**
+ * The surface overlay of the photo view of `window[hook]`, read in the page
+ * from the canvas its triangles are drawn on (opaque, before they are laid
+ * over the photo): how many of its pixels are drawn, of how many, and how
+ * many of `points` (image pixels) are in view and how many of those lie on
+ * it; with `keep`, its pixels are kept in the page under that name, and with
+ * `against`, `differ` counts the pixels that differ from the ones kept there.
+ */
+async function overlayPixels(page, hook, { points = [], keep, against } = {}) {
+  return page.evaluate(({ hook, points, keep, against }) => {
+    const view = window[hook].photoView;
+    const o = view.overlay;
+    if (!view.surface || !o.width) return { drawn: 0, total: 0, inside: 0, covered: 0, differ: null };
+    const data = o.getContext('2d').getImageData(0, 0, o.width, o.height).data;
+    let drawn = 0;
+    for (let i = 3; i < data.length; i += 4) if (data[i] > 0) drawn++;
+    const ratio = o.width / view.canvas.clientWidth;
+    const inside = points.map(({ x, y }) => {
+      const p = view.toCanvas(x, y);
+      return [Math.round(p.x * ratio), Math.round(p.y * ratio)];
+    }).filter(([u, v]) => u >= 0 && v >= 0 && u < o.width && v < o.height);
+    const covered = inside.filter(([u, v]) => data[4 * (v * o.width + u) + 3] > 0).length;
+    let differ = null;
+    if (against) {
+      const old = window[against];
+      differ = 0;
+      for (let i = 0; i < data.length; i += 4) {
+        if (data[i] !== old[i] || data[i + 1] !== old[i + 1] || data[i + 2] !== old[i + 2] || data[i + 3] !== old[i + 3]) differ++;
+      }
+    }
+    if (keep) window[keep] = data;
+    return { drawn, total: data.length / 4, inside: inside.length, covered, differ };
+  }, { hook, points, keep, against });
+}
+
+/** Annotate's preview status line: its text, state and count of previews, and the clicks of the one shown. */
+const previewState = (page) => page.$eval('#preview-status', (s) => ({
+  text: s.textContent, state: s.dataset.state, count: Number(s.dataset.count), clicks: Number(s.dataset.clicks),
+}));
+
+/** Waits until the preview of the current photo's `clicks` pairs newer than preview number `after` is shown. */
+async function previewAfter(page, after, clicks) {
+  await page.waitForFunction(({ after, clicks }) => {
+    const s = document.querySelector('#preview-status');
+    return ['done', 'failed'].includes(s.dataset.state) && Number(s.dataset.count) > after && Number(s.dataset.clicks) === clicks;
+  }, { after, clicks }, { timeout: 60000 });
+  const state = await previewState(page);
+  check(state.state === 'done', `the preview succeeded (${state.text})`);
+  check(/^preview: [\d.e-]+ s, RMSE [\d.e-]+ px, \d+ suspects?$/.test(state.text), `the status line reports it (${state.text})`);
+  return state;
+}
+
+/**
+ * The preview in Annotate, on a photo whose `clicks` (image pixels) are all
+ * placed: its surface drawn over the photo under the clicks, each click's
+ * fitted point; then a click dragged away (the preview sent with the moved
+ * click, the overlay and the status line changed), a preview aborted by a
+ * newer one, the drag undone (another preview, the clicks as they were), and
+ * the surface following the view's zoom and pan.
+ */
+async function previewFollowsClicks(page, clicks, { log }) {
+  const n = clicks.length;
+  const first = await previewAfter(page, 0, n);
+  const shown = await overlayPixels(page, 'faunaAnnotate', { points: clicks, keep: 'e2eOverlay' });
+  log(`annotate: preview ${first.count} (${first.text}), ${shown.drawn} of ${shown.total} overlay pixels, ${shown.covered} of ${n} clicks on it`);
+  check(shown.drawn > 0.03 * shown.total && shown.drawn > 3000, `the preview's surface is drawn over the photo (${JSON.stringify(shown)})`);
+  check(shown.covered >= n - 1, `the surface lies under the clicks (${shown.covered} of ${n})`);
+  const fitted = await page.evaluate(() => window.faunaAnnotate.photo().pairs.map((q) => q.fit));
+  check(fitted.every((f) => f && Number.isFinite(f.x) && Number.isFinite(f.y)), 'every click has its fitted point');
+
+  // Drag click 1 by 30 CSS pixels: one more preview.
+  const marker = () => page.evaluate(() => { const { x, y } = window.faunaAnnotate.photoView.markers[0]; return { x, y }; });
+  const before = await marker();
+  const drag = async (dx, dy) => {
+    const from = await page.evaluate(({ x, y }) => window.faunaAnnotate.photoView.clientPoint(x, y), await marker());
+    await page.mouse.move(from.x, from.y);
+    await page.mouse.down();
+    await page.mouse.move(from.x + dx, from.y + dy, { steps: 6 });
+    await page.mouse.up();
+  };
+  const isPreview = (r) => r.method() === 'POST' && new URL(r.url()).pathname.endsWith('/preview');
+  const answered = page.waitForResponse((r) => isPreview(r.request()), { timeout: 60000 });
+  await drag(24, -18);
+  const response = await answered;
+  const sent = response.request().postDataJSON();
+  const body = await response.json();
+  check(response.status() === 200 && body.clicks.length === n, `the next preview was answered (${response.status()})`);
+  check(sent.image.clicks.length === n && Math.hypot(sent.image.clicks[0].x - before.x, sent.image.clicks[0].y - before.y) > 10, 'it sent the moved click');
+  const moved = await previewAfter(page, first.count, n);
+  const changed = await overlayPixels(page, 'faunaAnnotate', { against: 'e2eOverlay' });
+  log(`annotate: after a drag, preview ${moved.count} (${moved.text}), ${changed.differ} overlay pixels changed`);
+  check(changed.differ > 100, `the overlay follows the moved click (${changed.differ} pixels changed)`);
+
+  // Undo, its preview held back on the way to the server; another drag before
+  // it is answered: the page aborts the held one and shows the newer.
+  let held = null;
+  const holding = new Promise((resolve) => page.route('**/preview', (route) => { held = route; resolve(); }, { times: 1 }));
+  await page.keyboard.press('u');
+  await holding;
+  const aborted = page.waitForEvent('requestfailed', { predicate: (r) => r === held.request(), timeout: 30000 });
+  await drag(-30, 10);
+  await aborted;
+  await held.abort().catch(() => {}); // the page has dropped it already
+  const again = await previewAfter(page, moved.count, n);
+  log(`annotate: a preview held back was aborted by the next one, preview ${again.count} (${again.text})`);
+
+  // Undo back to the clicks as they were, and a preview of them.
+  await page.keyboard.press('u');
+  const undone = await previewAfter(page, again.count, n);
+  const back = await marker();
+  check(back.x === before.x && back.y === before.y, `undo put the click back (${JSON.stringify({ before, back })})`);
+  log(`annotate: after undo, preview ${undone.count} (${undone.text})`);
+
+
+  // Zoom in on the photo, then pan it: the surface stays under the clicks.
+  const box = await page.locator('#annotate-photo canvas').boundingBox();
+  await page.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
+  await page.mouse.wheel(0, -300);
+  const zoomed = await overlayPixels(page, 'faunaAnnotate', { points: clicks });
+  check(zoomed.drawn > 1.5 * shown.drawn && zoomed.covered >= zoomed.inside - 1 && zoomed.inside >= n / 2, `the surface follows the zoom (${JSON.stringify({ before: shown, zoomed })})`);
+  const pan = async (dx, dy) => {
+    await page.mouse.move(box.x + 15, box.y + 15);
+    await page.mouse.down();
+    await page.mouse.move(box.x + 15 + dx, box.y + 15 + dy, { steps: 4 });
+    await page.mouse.up();
+  };
+  await pan(60, 40);
+  const panned = await overlayPixels(page, 'faunaAnnotate', { points: clicks });
+  check(panned.covered >= panned.inside - 1 && panned.inside >= n / 2, `the surface follows the pan (${JSON.stringify(panned)})`);
+  log(`annotate: zoomed in, ${zoomed.covered} of ${zoomed.inside} clicks in view on the surface; panned, ${panned.covered} of ${panned.inside}`);
+  await pan(-60, -40);
+  await page.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
+  await page.mouse.wheel(0, 300);
 }
 
 /** Presses "Start job": the body the page sent and the job the server queued. */
@@ -301,6 +438,8 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     await page.keyboard.press('n'); // the first photo (from the last one added)
     for (const image of images) {
       await page.waitForSelector(`#annotate-photo[data-photo="${image.id}"]`);
+      const status = await page.textContent('#preview-status');
+      check(status === 'preview needs 6 pairs', `a photo without pairs has no preview (${status})`);
       // Template points the camera sees (a pick there lands next to the vertex), where they show now.
       const visible = (k) => page.evaluate(({ vertex }) => {
         const { viewer } = window.faunaAnnotate;
@@ -318,12 +457,14 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
       }, image.clicks[k]);
       let pairs = 0;
       const used = new Set();
+      const placed = [];
       for (const side of [0, 1]) {
         if (side) await orbitHalfTurn(page);
         for (const [k, c] of image.clicks.entries()) {
         if (pairs === PAIRS_PER_PHOTO) break;
         if (used.has(k) || !(await visible(k))) continue;
         used.add(k);
+        placed.push({ x: c.x, y: c.y });
         // Either order: template first for even pairs, photo first for odd ones.
         const clickTemplate = async () => { const s = await visible(k); await page.mouse.click(s.x, s.y); };
         const clickPhoto = async () => {
@@ -337,6 +478,7 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
       check(pairs === PAIRS_PER_PHOTO, `${image.id}: ${PAIRS_PER_PHOTO} synthetic clicks are visible in the template view`);
       await page.waitForFunction((n) => document.querySelector('#pair-counter').textContent.startsWith(`${n} pairs`), PAIRS_PER_PHOTO);
       if (image === images[0]) {
+        await previewFollowsClicks(page, placed, { log });
         await shot(page, 'annotate');
         // Saving now: the server's 422 names the photo without clicks, and the page shows it.
         expected.push(422);
@@ -378,6 +520,14 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     check((await canvasStats(page, '#results-viewer canvas')).differ > 1000, 'the fitted mesh renders');
     const overlay = await canvasStats(page, '#results-photo canvas');
     check(overlay.green > 20 && overlay.blue > 20, `the photo shows clicks and their fitted points (${JSON.stringify(overlay)})`);
+    const resultClicks = await page.evaluate(() => window.faunaResults.photoView.markers.map(({ x, y }) => ({ x, y })));
+    const fittedMesh = await overlayPixels(page, 'faunaResults', { points: resultClicks });
+    log(`results: the fitted mesh over the photo, ${fittedMesh.drawn} of ${fittedMesh.total} pixels, ${fittedMesh.covered} of ${resultClicks.length} clicks on it`);
+    check(fittedMesh.drawn > 0.03 * fittedMesh.total && fittedMesh.drawn > 3000, `Results lays the fitted mesh over the photo (${JSON.stringify(fittedMesh)})`);
+    check(resultClicks.length === PAIRS_PER_PHOTO && fittedMesh.covered >= PAIRS_PER_PHOTO - 1, `the fitted mesh lies under the clicks (${fittedMesh.covered} of ${resultClicks.length})`);
+    await page.uncheck('#toggle-surface');
+    check((await overlayPixels(page, 'faunaResults')).drawn === 0, 'the fitted mesh can be hidden');
+    await page.check('#toggle-surface');
     const flagged = (await api(`/v1/jobs/${job.id}/results/clicks.json`)).images[0].clicks.filter((v) => v.suspect).length;
     check((await page.textContent('#result-suspects')) === suspectCount(flagged), `Results counts the ${suspectCount(flagged)} of clicks.json`);
     await page.check('#toggle-tets');

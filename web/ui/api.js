@@ -9,12 +9,13 @@ export function setToken(value) {
   else sessionStorage.removeItem(TOKEN_KEY);
 }
 
-/** A non-2xx answer: `{error: {code, message, details}}`. */
+/** A non-2xx answer: `{error: {code, message, details}}`; `reason` is the server's message alone, in words. */
 export class ApiError extends Error {
   constructor(status, error) {
     super(`${status} ${error.code}: ${error.message}`);
     this.status = status;
     this.code = error.code;
+    this.reason = error.message;
     this.details = error.details;
   }
 }

@@ -1,12 +1,15 @@
 // Annotate: photos on one side (zoom/pan), the template in 3D on the other;
 // click a template point (ray–triangle picking → face + barycentric) and the
-// matching photo pixel, in either order, to make a numbered pair. A saved
-// set can be opened for editing (`?set=`), with the suspect clicks of a job
-// on it ringed (`&job=`). Saving posts annotations.json to the template as
-// a new set, then the photos into it.
+// matching photo pixel, in either order, to make a numbered pair. Once a
+// photo has enough pairs, each change asks the server for a preview fit
+// (debounced; a newer one aborts the one in flight) and lays its surface and
+// fitted points over the photo.
+// A saved set can be opened for editing (`?set=`), with the suspect clicks
+// of a job on it ringed (`&job=`). Saving posts annotations.json to the
+// template as a new set, then the photos into it.
 
 import { ApiError, all, get, getBytes, request } from './api.js';
-import { guard, h, hashParams, options, plural, setLabel, toast } from './dom.js';
+import { fmt, guard, h, hashParams, options, plural, setLabel, toast } from './dom.js';
 import { parseGlb } from './glb.js';
 import { PhotoView } from './photo.js';
 import { kmeans, regionColors, regionNames } from './regions.js';
@@ -15,6 +18,8 @@ import { Viewer, clickPoint } from './viewer.js';
 /** The server's minimum (annotations::MIN_CLICKS): the camera has up to 8 unknowns. */
 const MIN_PAIRS = 6;
 const REGIONS = 8;
+/** How long the pairs must rest before a preview is asked for. */
+const PREVIEW_DELAY_MS = 250;
 
 const imageId = (fileName) => fileName.replace(/\.[^.]+$/, '').replace(/[^A-Za-z0-9._-]+/g, '-') || 'photo';
 
@@ -29,6 +34,23 @@ async function decode(blob) {
 /** Whether a pair is a click the fit flagged (`suspect`: its residual in pixels). */
 const isSuspect = (pair) => typeof pair.suspect === 'number';
 
+/** A preview's `surface` (base64 of little-endian float32 x, y, z per vertex) as positions. */
+function decodeSurface({ vertices, positions }) {
+  const bytes = Uint8Array.from(atob(positions), (c) => c.charCodeAt(0));
+  if (bytes.length !== 12 * vertices) throw new Error(`the preview's surface has ${bytes.length} bytes for ${vertices} vertices`);
+  const view = new DataView(bytes.buffer);
+  return Float32Array.from({ length: 3 * vertices }, (_, i) => view.getFloat32(4 * i, true));
+}
+
+/** What went wrong with a preview, in words. */
+function inWords(e, pairs, all) {
+  if (!(e instanceof ApiError)) return e instanceof TypeError ? 'the server could not be reached' : e.message || String(e);
+  const issue = e.details?.issues?.[0];
+  if (!issue) return e.reason;
+  const at = Number.isInteger(issue.click) ? `pair ${all.indexOf(pairs[issue.click]) + 1}: ` : '';
+  return `${at}${issue.message}`;
+}
+
 export async function mount(root) {
   const templateSelect = h('select', { id: 'annotate-template' });
   const setSelect = h('select', { id: 'open-set' });
@@ -37,6 +59,8 @@ export async function mount(root) {
   const drop = h('div', { class: 'drop', id: 'photo-drop' }, 'Drop photos here or ', fileInput);
   const tabs = h('div', { class: 'tabs', id: 'photo-tabs' });
   const counter = h('div', { id: 'pair-counter' });
+  const previewStatus = h('span', { id: 'preview-status', dataset: { state: 'idle', count: '0' } });
+  const showSurface = h('input', { type: 'checkbox', id: 'preview-surface', checked: true });
   const hint = h('div', { class: 'caption', id: 'region-hint' });
   const pairRows = h('tbody');
   const setName = h('input', { id: 'set-name', placeholder: 'set name', size: 16 });
@@ -59,7 +83,7 @@ export async function mount(root) {
       h('div', { class: 'panel' }, setName, ' ', saveButton, saved)),
     h('div', { class: 'stage' },
       h('div', {}, templateCaption, templatePane),
-      h('div', {}, photoCaption, photoPane))));
+      h('div', {}, photoCaption, h('div', { class: 'caption preview' }, h('label', {}, showSurface, 'surface'), previewStatus), photoPane))));
 
   const viewer = new Viewer(templatePane);
   const photoView = new PhotoView(photoPane);
@@ -72,10 +96,20 @@ export async function mount(root) {
   const undo = [];
   /** The id of the saved set the photos and pairs were opened from. */
   let openSet = null;
+  /** The pending preview's timer (and its photo), the one in flight (`{photo, key, abort}`), the answers so far. */
+  let previewTimer = null;
+  let due = null;
+  let inFlight = null;
+  let previewCount = 0;
 
   const photo = () => photos[current];
   const complete = (p) => p.target && p.pixel;
   const snapshot = () => undo.push({ photo: current, pairs: photo().pairs.map((p) => ({ ...p })) });
+  /** Photo `p` as an image of annotations.json: its complete pairs' clicks. */
+  const imageOf = (p, pairs = p.pairs.filter(complete)) => ({
+    id: p.id, width: p.width, height: p.height,
+    clicks: pairs.map((q) => ({ face: q.target.face, bary: q.target.bary, x: q.pixel.x, y: q.pixel.y })),
+  });
 
   function regionOf(target) {
     const corner = target.bary.indexOf(Math.max(...target.bary));
@@ -83,6 +117,7 @@ export async function mount(root) {
   }
 
   function render() {
+    schedulePreview();
     const p = photo();
     tabs.replaceChildren(...photos.map((q, i) => {
       const suspects = q.pairs.filter(isSuspect).length;
@@ -114,7 +149,8 @@ export async function mount(root) {
     h('td', {}, q.target ? regions.names[regionOf(q.target)] : ''),
     h('td', {}, h('button', { title: 'delete', onclick: (e) => { e.stopPropagation(); deletePair(i); } }, '×')),
     q.error ? h('td', { class: 'err' }, q.error) : null)));
-    const marker = (q, i) => ({ label: i + 1, color: color(q, i), ring: i === selected, suspect: q.suspect });
+    // Ringed if the job (`suspect`) or the last preview (`fit`) flagged it; moving the click clears both.
+    const marker = (q, i) => ({ label: i + 1, color: color(q, i), ring: i === selected, suspect: q.suspect ?? q.fit?.suspect, fitted: q.fit });
     viewer.setMarkers(pairs.flatMap((q, i) => (q.target ? [{ ...marker(q, i), point: q.target.point }] : [])));
     photoView.setMarkers(pairs.flatMap((q, i) => (q.pixel ? [{ ...marker(q, i), ...q.pixel, draggable: true, pair: i }] : [])));
   }
@@ -139,7 +175,7 @@ export async function mount(root) {
     const pairs = photo().pairs;
     const open = pairs.findIndex((q) => !q[key]);
     // A moved click is no longer the one the fit judged.
-    if (selected !== null) Object.assign(pairs[selected], { [key]: value, suspect: null });
+    if (selected !== null) Object.assign(pairs[selected], { [key]: value, suspect: null, fit: null });
     else if (open >= 0) pairs[open][key] = value;
     else pairs.push({ target: null, pixel: null, [key]: value });
     for (const q of pairs) q.error = null;
@@ -167,6 +203,7 @@ export async function mount(root) {
     pair.pixel = { x: Math.min(Math.max(pixel.x, 0), p.width), y: Math.min(Math.max(pixel.y, 0), p.height) };
     pair.error = null;
     pair.suspect = null;
+    pair.fit = null;
     render();
   };
 
@@ -215,13 +252,7 @@ export async function mount(root) {
     for (const p of photos) { p.error = null; for (const q of p.pairs) q.error = null; }
     // The click index the server reports is the index among complete pairs.
     const sent = photos.map((p) => p.pairs.filter(complete));
-    const annotations = {
-      version: 1,
-      images: photos.map((p, i) => ({
-        id: p.id, width: p.width, height: p.height,
-        clicks: sent[i].map((q) => ({ face: q.target.face, bary: q.target.bary, x: q.pixel.x, y: q.pixel.y })),
-      })),
-    };
+    const annotations = { version: 1, images: photos.map((p, i) => imageOf(p, sent[i])) };
     const name = setName.value.trim();
     const path = `/v1/templates/${template.id}/annotations${name ? `?name=${encodeURIComponent(name)}` : ''}`;
     let set;
@@ -298,6 +329,99 @@ export async function mount(root) {
     select(Math.max(0, photos.findIndex((p) => p.pairs.some(isSuspect))));
   }
 
+  /** The current photo's last preview over it (laid anew only when it changed), and its status line. */
+  let shown = null;
+  function showPreview() {
+    const v = photo()?.preview;
+    const surface = v?.surface && showSurface.checked ? v : null;
+    if (surface !== shown) {
+      shown = surface;
+      photoView.setSurface(surface && { positions: v.surface, indices: mesh.indices, camera: v.camera });
+    }
+    const busy = inFlight?.photo === photo();
+    previewStatus.textContent = busy ? (v?.surface ? `${v.status} (updating…)` : 'preview: fitting…') : v?.status ?? '';
+    previewStatus.title = v?.detail ?? '';
+    previewStatus.className = v?.failed && !busy ? 'error' : '';
+    // For the e2e test: `due` (waiting for the pairs to rest), `busy`, `done`, `failed` or `idle`; the clicks it had.
+    previewStatus.dataset.state = due === photo() ? 'due' : busy ? 'busy' : v?.state ?? 'idle';
+    previewStatus.dataset.clicks = String(v?.clicks ?? 0);
+  }
+  showSurface.addEventListener('change', showPreview);
+
+  function stopPreview() {
+    clearTimeout(previewTimer);
+    due = null;
+    inFlight?.abort.abort();
+    inFlight = null;
+  }
+
+  /**
+   * After any change: a preview of the current photo in PREVIEW_DELAY_MS if
+   * it has enough pairs and they are not the ones of its last preview (or of
+   * the one in flight); with too few, none, and the last one put away. One
+   * in flight goes on until a newer one is due, unless it is stale already.
+   */
+  function schedulePreview() {
+    clearTimeout(previewTimer);
+    due = null;
+    const p = photo();
+    if (!p || !mesh) return;
+    const pairs = p.pairs.filter(complete);
+    if (pairs.length < MIN_PAIRS) {
+      if (inFlight?.photo === p) stopPreview();
+      for (const q of p.pairs) q.fit = null;
+      p.preview = { state: 'idle', status: `preview needs ${MIN_PAIRS} pairs` };
+    } else {
+      const image = imageOf(p, pairs);
+      const key = JSON.stringify(image);
+      if (key === p.preview?.key) {
+        // Back to the pairs of the preview shown (an undo): the one in flight is stale.
+        if (inFlight?.photo === p) stopPreview();
+      } else if (key !== inFlight?.key) {
+        due = p;
+        previewTimer = setTimeout(() => runPreview(p, pairs, image, key), PREVIEW_DELAY_MS);
+      }
+    }
+    showPreview();
+  }
+
+  /** Asks for the preview of photo `p` (`image`, its complete `pairs`), aborting the one in flight; shows it if `p` is still shown. */
+  async function runPreview(p, pairs, image, key) {
+    due = null;
+    inFlight?.abort.abort();
+    const abort = new AbortController();
+    inFlight = { photo: p, key, abort };
+    if (p === photo()) showPreview();
+    const path = `/v1/templates/${template.id}/preview`;
+    let preview;
+    try {
+      const answer = await (await request('POST', path, { json: { image }, signal: abort.signal })).json();
+      const surface = decodeSurface(answer.surface);
+      if (surface.length !== mesh.positions.length) throw new Error(`the preview's surface has ${answer.surface.vertices} vertices, the template ${mesh.positions.length / 3}`);
+      const suspects = answer.clicks.filter((c) => c.suspect).length;
+      preview = {
+        key, surface, camera: answer.camera, state: 'done', clicks: answer.clicks.length,
+        status: `preview: ${fmt(answer.seconds, 2)} s, RMSE ${fmt(answer.reprojection_rmse_px, 2)} px, ${plural(suspects, 'suspect')}`,
+        detail: `${answer.tets} tets, ${answer.prior_id === null ? `bound ${answer.bound}` : `prior #${answer.prior_id}`}`,
+      };
+      if (abort.signal.aborted) return;
+      // A click moved since it was sent waits for the next preview.
+      answer.clicks.forEach((c, k) => {
+        const q = pairs[k];
+        if (q) q.fit = q.pixel.x === c.x && q.pixel.y === c.y ? { x: c.fitted_x, y: c.fitted_y, suspect: c.suspect ? c.residual_px : null } : null;
+      });
+    } catch (e) {
+      if (abort.signal.aborted) return;
+      for (const q of pairs) q.fit = null;
+      preview = { key, state: 'failed', failed: true, clicks: pairs.length, status: `preview failed: ${inWords(e, pairs, p.pairs)}` };
+    }
+    inFlight = null;
+    preview.count = ++previewCount;
+    p.preview = preview;
+    previewStatus.dataset.count = String(previewCount);
+    if (p === photo()) render();
+  }
+
   async function loadTemplate(id) {
     template = await get(`/v1/templates/${id}`);
     mesh = parseGlb(await getBytes(`/v1/templates/${id}/mesh.glb`));
@@ -305,7 +429,8 @@ export async function mount(root) {
     regions = { label, names: regionNames(mesh.positions, centres) };
     viewer.set('template', { ...mesh, colors: regionColors(label, centres.length) }, { pickable: true });
     viewer.frame('template');
-    for (const p of photos) p.pairs = [];
+    stopPreview();
+    for (const p of photos) Object.assign(p, { pairs: [], preview: null });
     undo.length = 0;
     openSet = null;
     editing.textContent = '';
@@ -325,8 +450,9 @@ export async function mount(root) {
   } else render();
 
   // The e2e test and the screenshot script place clicks through these.
-  window.faunaAnnotate = { viewer, photoView, photos: () => photos };
+  window.faunaAnnotate = { viewer, photoView, photos: () => photos, photo };
   return () => {
+    stopPreview();
     document.removeEventListener('keydown', onKey);
     viewer.dispose();
     photoView.dispose();

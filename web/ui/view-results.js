@@ -1,25 +1,17 @@
 // Results of a succeeded job, per image: the deformed mesh coloured by
 // stiffness (legend), toggles for the tets and the template ghost, the
-// stiffness on the template at rest, and the photo with the clicked pixels,
-// their fitted points (clicks.json; older jobs: the fitted mesh's keypoints
-// reprojected with cameras.json) and the suspect clicks ringed; "fix suspect
-// clicks" (in Annotate), downloads and "store as prior".
+// stiffness on the template at rest, and the photo with the fitted mesh laid
+// over it by its camera (cameras.json), the clicked pixels, their fitted
+// points (clicks.json; older jobs: the fitted mesh's keypoints reprojected
+// with cameras.json) and the suspect clicks ringed; "fix suspect clicks" (in
+// Annotate), downloads and "store as prior".
 
 import { all, download, get, getBytes, post, request } from './api.js';
 import { fmt, guard, h, hashParams, options, plural, toast } from './dom.js';
 import { parseGlb } from './glb.js';
 import { heatLegend } from './heat.js';
-import { PhotoView } from './photo.js';
+import { PhotoView, project } from './photo.js';
 import { Viewer, clickPoint, tetEdges } from './viewer.js';
-
-/** A weak-perspective camera of cameras.json applied to a point. */
-function project(camera, p) {
-  const [r0, r1] = camera.rotation;
-  return {
-    x: camera.scale[0] * (r0[0] * p[0] + r0[1] * p[1] + r0[2] * p[2]) + camera.translation[0],
-    y: camera.scale[1] * (r1[0] * p[0] + r1[1] * p[1] + r1[2] * p[2]) + camera.translation[1],
-  };
-}
 
 export async function mount(root) {
   const jobSelect = h('select', { id: 'results-job' });
@@ -60,6 +52,7 @@ export async function mount(root) {
     const showTets = h('input', { type: 'checkbox', id: 'toggle-tets' });
     const showGhost = h('input', { type: 'checkbox', id: 'toggle-ghost' });
     const atRest = h('input', { type: 'checkbox', id: 'toggle-rest' });
+    const onPhoto = h('input', { type: 'checkbox', id: 'toggle-surface', checked: true });
     const rmse = h('div', { class: 'caption', id: 'result-rmse' });
     const suspects = h('div', { id: 'result-suspects' });
     const suspectTotal = verdicts ? verdicts.images.flatMap((im) => im.clicks).filter((c) => c.suspect).length : 0;
@@ -83,7 +76,7 @@ export async function mount(root) {
       h('div', { class: 'panel' },
         h('div', { class: 'caption' }, `mode ${job.mode}, solver ${job.solver}, ${tetmesh.tets.length} tets, attempt ${index.attempt}`),
         tabs, rmse, suspects, legend,
-        h('div', {}, h('label', {}, showTets, 'tets'), h('label', {}, showGhost, 'template ghost'), h('label', {}, atRest, 'stiffness on the template')),
+        h('div', {}, h('label', {}, showTets, 'tets'), h('label', {}, showGhost, 'template ghost'), h('label', {}, atRest, 'stiffness on the template'), h('label', {}, onPhoto, 'fitted mesh on the photo')),
         h('p', {}, fixSuspects, ' ', h('span', { class: 'caption' }, 'opens the set in Annotate; saving there makes a new set'))),
       h('div', { class: 'panel' }, h('h3', {}, 'Downloads'),
         h('div', { id: 'downloads' }, ...index.files.map((f) => h('button', { onclick: () => guard(() => download(`${base}/${f.name}`, f.name)), title: `${f.bytes} bytes` }, f.name), ' '))),
@@ -93,6 +86,9 @@ export async function mount(root) {
     viewer.set('ghost', ghost, { color: [0.6, 0.6, 0.6], alpha: 0.25, visible: false });
     viewer.set('rest', rest, { visible: false });
     let framed = false;
+    /** The image shown: its fitted surface over the photo. */
+    let surface = null;
+    const showSurface = () => photoView.setSurface(onPhoto.checked ? surface : null);
 
     async function showImage(i) {
       const camera = cameras[i];
@@ -114,16 +110,16 @@ export async function mount(root) {
       const width = image.width ?? picture?.width ?? 1000;
       const height = image.height ?? picture?.height ?? 1000;
       photoView.setImage(picture, width, height);
+      // The fitted mesh is in the template's vertex order, so the template's faces.
+      surface = { positions: deformed.positions, indices: ghost.indices, camera };
+      showSurface();
       // Per click: its pixel, its fitted pixel, and its residual if suspect.
       const fit = verdicts?.images.find((im) => im.id === camera.id)?.clicks;
       const rows = fit
         ? fit.map((v) => ({ k: v.index, click: { x: v.x, y: v.y }, fitted: { x: v.fitted_x, y: v.fitted_y }, suspect: v.suspect ? v.residual_px : null }))
         : image.clicks.map((c, k) => ({ k, click: { x: c.x, y: c.y }, fitted: project(camera, clickPoint(deformed, c)), suspect: null }));
-      photoView.setMarkers([
-        ...rows.map((r) => ({ ...r.click, label: r.k + 1, color: '#2e7d32', suspect: r.suspect })),
-        ...rows.map((r) => ({ ...r.fitted, color: '#1e88e5', cross: true })),
-      ], rows.map((r) => [r.click, r.fitted]));
-      photoCaption.textContent = `${picture ? 'photo' : 'no photo stored'}: clicks (green, numbered), where the fit puts them (blue ×)${fit ? ', suspect clicks in red rings with how far off they are' : ''}`;
+      photoView.setMarkers(rows.map((r) => ({ ...r.click, label: r.k + 1, color: '#2e7d32', suspect: r.suspect, fitted: r.fitted })));
+      photoCaption.textContent = `${picture ? 'photo' : 'no photo stored'}: the fitted mesh (violet), clicks (green, numbered), where the fit puts them (blue dots)${fit ? ', suspect clicks in red rings with how far off they are' : ''}`;
       rmse.textContent = `reprojection RMSE ${fmt(camera.reprojection_rmse_px)} px`;
       const flagged = rows.filter((r) => r.suspect !== null).length;
       suspects.textContent = fit ? plural(flagged, 'suspect click') : '';
@@ -135,6 +131,7 @@ export async function mount(root) {
     showTets.addEventListener('change', () => viewer.show('tets', showTets.checked));
     showGhost.addEventListener('change', () => viewer.show('ghost', showGhost.checked));
     atRest.addEventListener('change', () => { viewer.show('rest', atRest.checked); viewer.show('deformed', !atRest.checked); });
+    onPhoto.addEventListener('change', showSurface);
     await showImage(0);
   }
 

@@ -7,6 +7,7 @@
 mod annotations;
 mod health;
 mod jobs;
+mod preview;
 mod priors;
 mod templates;
 mod ui;
@@ -23,6 +24,7 @@ use axum::routing::{on, MethodFilter};
 use axum::Router;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use tower_http::compression::CompressionLayer;
 use tower_http::cors::{AllowOrigin, CorsLayer};
@@ -79,6 +81,7 @@ fn routes(
         .add("delete", "/v1/templates/{id}", templates::delete)
         .add("get", "/v1/templates/{id}/mesh.glb", templates::mesh_glb)
         .add("get", "/v1/templates/{id}/tetmesh", templates::tetmesh)
+        .add("post", "/v1/templates/{id}/preview", preview::preview)
         .add("get", "/v1/templates/{id}/annotations", annotations::list)
         .add(
             "post",
@@ -201,7 +204,11 @@ fn bearer_token(value: &str) -> Option<&str> {
         .then(|| token.trim_start_matches(' '))
 }
 
-/// Bearer tokens: a read token may GET, everything else needs a write token.
+/// The POST routes a read token may call: they compute, and store nothing.
+const READ_ONLY_POSTS: &[&str] = &["/v1/templates/{id}/preview"];
+
+/// Bearer tokens: a read token may GET and call [`READ_ONLY_POSTS`],
+/// everything else needs a write token.
 async fn authorize(State(state): AppStateRef, request: Request, next: Next) -> Response {
     let Some(tokens) = &state.config.tokens else {
         return next.run(request).await;
@@ -219,7 +226,12 @@ async fn authorize(State(state): AppStateRef, request: Request, next: Next) -> R
         )
         .into_response();
     };
-    let needed = if matches!(*request.method(), Method::GET | Method::HEAD) {
+    let read_only_post = *request.method() == Method::POST
+        && request
+            .extensions()
+            .get::<MatchedPath>()
+            .is_some_and(|p| READ_ONLY_POSTS.contains(&p.as_str()));
+    let needed = if matches!(*request.method(), Method::GET | Method::HEAD) || read_only_post {
         Access::Read
     } else {
         Access::Write
@@ -398,6 +410,16 @@ pub fn content_type_of(name: &str) -> &'static str {
 }
 
 /// Runs blocking work (mesh parsing, preparation, file reads) off the async threads.
+/// Sets its flag when dropped: the request's future is gone (it timed out,
+/// or its client went away), so the work it started stops.
+struct CancelOnDrop(Arc<AtomicBool>);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
 pub async fn blocking<T: Send + 'static>(
     work: impl FnOnce() -> T + Send + 'static,
 ) -> ApiResult<T> {

@@ -1,11 +1,14 @@
 //! `/v1/templates`: upload (raw body or multipart) → read → prepare → store.
 
-use super::{blocking, file_response, AppStateRef, Page, PageOf, Path, Query, Timestamp};
+use super::{
+    blocking, file_response, AppStateRef, CancelOnDrop, Page, PageOf, Path, Query, Timestamp,
+};
 use crate::fsutil::write_atomic;
 use crate::mesh::io::{glb_bytes, GlbExtras, MeshError, MeshErrorKind, MeshFormat, ReadOptions};
 use crate::prepare::{
-    prepare_template, MeshSource, Mesher, PrepareError, PrepareParams, PreparedTemplate,
+    prepare, prepare_template, MeshSource, Mesher, PrepareError, PrepareParams, PreparedTemplate,
 };
+use crate::preview;
 use crate::service::db::templates::{self, TemplateRow};
 use crate::service::db::NotDeleted;
 use crate::service::error::{ApiError, ApiResult};
@@ -17,7 +20,7 @@ use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 /// Retry-After of a 503 `busy` upload, seconds.
@@ -258,6 +261,8 @@ struct Staged {
     sha256: String,
     report: String,
     prepared: Arc<PreparedTemplate>,
+    /// The coarse tet mesh of the live previews.
+    preview: Arc<PreparedTemplate>,
 }
 
 /// What one upload asks to prepare.
@@ -286,6 +291,14 @@ fn stage(state: &AppState, job: &Preparation, cancel: &AtomicBool) -> ApiResult<
     };
     let prepared = prepare_template(source, &read, None, &job.params, mesher)
         .map_err(|e| refused(e, &job.name, job.format, limit))?;
+    let preview = prepare(
+        &prepared.surface,
+        None,
+        &preview::prepare_params(job.params.seed),
+        mesher,
+        Vec::new(),
+    )
+    .map_err(|e| refused(e, &job.name, job.format, limit))?;
     let dir = state.store.staging_dir()?;
     let mesh_file = format!("mesh.{}", job.format.extension());
     write_atomic(&dir.path().join(&mesh_file), &job.bytes)?;
@@ -301,17 +314,8 @@ fn stage(state: &AppState, job: &Preparation, cancel: &AtomicBool) -> ApiResult<
         sha256: sha256_hex(&job.bytes),
         report: serde_json::to_string(&prepared.report).map_err(ApiError::internal)?,
         prepared: Arc::new(prepared),
+        preview: Arc::new(preview),
     })
-}
-
-/// Sets its flag when dropped: the request's future is gone (it timed out,
-/// or its client went away), so the work it started stops.
-struct CancelOnDrop(Arc<AtomicBool>);
-
-impl Drop for CancelOnDrop {
-    fn drop(&mut self) {
-        self.0.store(true, Ordering::Relaxed);
-    }
 }
 
 pub async fn create(
@@ -370,6 +374,7 @@ pub async fn create(
         sha256: sha,
         report,
         prepared,
+        preview,
     } = staged?;
     let Preparation { name, params, .. } = job;
     let target_tets = params.target_tets;
@@ -397,6 +402,7 @@ pub async fn create(
     templates::set_dir(&mut tx, id, &relative).await?;
     tx.commit().await?;
     state.store.cache(id, prepared);
+    state.store.cache(id, preview);
     row = templates::get(&state.db, id)
         .await?
         .ok_or_else(|| ApiError::internal("the new template vanished"))?;

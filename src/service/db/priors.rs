@@ -70,6 +70,17 @@ pub async fn get(db: &Db, id: i64) -> Result<Option<PriorRow>, sqlx::Error> {
         .await
 }
 
+/// The newest prior learned on template `template_id`.
+pub async fn newest_of_template(
+    db: &Db,
+    template_id: i64,
+) -> Result<Option<PriorRow>, sqlx::Error> {
+    sqlx::query_as("SELECT * FROM priors WHERE template_id = ? ORDER BY id DESC LIMIT 1")
+        .bind(template_id)
+        .fetch_optional(db.reader())
+        .await
+}
+
 pub async fn list(
     db: &Db,
     species: Option<&str>,

@@ -1,0 +1,210 @@
+//! `POST /v1/templates/{id}/preview`: one image's quick fit while the user
+//! clicks ([`crate::preview`]). It runs on the previews' own threads, never
+//! behind the queued jobs, and stops when its client goes away. Nothing is
+//! kept between previews, so any API process can answer the next one.
+
+use super::templates::find;
+use super::{AppStateRef, CancelOnDrop, Json, Path};
+use crate::annotations::{AnnotatedImage, Annotations, VERSION};
+use crate::camera::WeakPerspective;
+use crate::fit::robust::ClickVerdict;
+use crate::fit::{FitError, FitParams};
+use crate::preview;
+use crate::service::db::priors::{self, PriorRow};
+use crate::service::db::templates::TemplateRow;
+use crate::service::error::{ApiError, ApiResult};
+use crate::service::state::AppState;
+use axum::http::StatusCode;
+use base64::Engine;
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+use std::panic::AssertUnwindSafe;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Instant;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PreviewRequest {
+    /// One image of `annotations.json`.
+    image: AnnotatedImage,
+    /// Default: the template's newest prior, else the fixed bound.
+    #[serde(default, deserialize_with = "crate::whole::option")]
+    prior_id: Option<i64>,
+}
+
+/// The deformed surface: `positions` is base64 of `vertices` × (x, y, z)
+/// little-endian f32, template units and vertex order.
+#[derive(Debug, Serialize)]
+struct Surface {
+    vertices: usize,
+    positions: String,
+}
+
+/// openapi.yaml's `Preview`.
+#[derive(Debug, Serialize)]
+pub struct Preview {
+    prior_id: Option<i64>,
+    /// The fixed bound of every tet, when no prior bounds the fit.
+    bound: Option<f64>,
+    tets: usize,
+    /// Template units → pixels.
+    camera: WeakPerspective,
+    surface: Surface,
+    clicks: Vec<ClickVerdict>,
+    reprojection_rmse_px: f64,
+    seconds: f64,
+}
+
+pub async fn preview(
+    state: AppStateRef,
+    Path(id): Path<i64>,
+    Json(body): Json<PreviewRequest>,
+) -> ApiResult<axum::Json<Preview>> {
+    let template = find(&state, id).await?;
+    let prior = match body.prior_id {
+        Some(prior_id) => {
+            let prior = priors::get(&state.db, prior_id)
+                .await?
+                .ok_or_else(|| ApiError::not_found("prior", prior_id))?;
+            if prior.template_id != id {
+                return Err(ApiError::invalid(
+                    "prior_mismatch",
+                    format!(
+                        "prior {prior_id} was learned on template {}, not on template {id}",
+                        prior.template_id
+                    ),
+                )
+                .details(json!({ "prior_template_id": prior.template_id })));
+            }
+            Some(prior)
+        }
+        None => priors::newest_of_template(&state.db, id).await?,
+    };
+    // waits for a preview thread; a client that leaves meanwhile leaves the queue
+    let permit = state
+        .previews
+        .clone()
+        .acquire_owned()
+        .await
+        .map_err(ApiError::internal)?;
+    let cancel = Arc::new(AtomicBool::new(false));
+    let _stop = CancelOnDrop(cancel.clone());
+    let (sender, answer) = tokio::sync::oneshot::channel();
+    let st = state.0.clone();
+    state.preview_pool.spawn(move || {
+        let _permit = permit;
+        let request = Request {
+            template: &template,
+            prior: prior.as_ref(),
+            image: body.image,
+        };
+        // a panic in a rayon task would abort the process
+        let answer = std::panic::catch_unwind(AssertUnwindSafe(|| run(&st, request, &cancel)))
+            .unwrap_or_else(|_| Err(ApiError::internal("the preview panicked")));
+        st.metrics.preview(match &answer {
+            Ok(_) => "answered",
+            Err(e) if e.code == "cancelled" => "cancelled",
+            Err(_) => "refused",
+        });
+        let _ = sender.send(answer);
+    });
+    let preview = answer
+        .await
+        .map_err(|_| ApiError::internal("the preview thread stopped"))??;
+    Ok(axum::Json(preview))
+}
+
+/// A checked preview request.
+struct Request<'a> {
+    template: &'a TemplateRow,
+    prior: Option<&'a PriorRow>,
+    image: AnnotatedImage,
+}
+
+/// The preview itself (blocking, on a preview thread).
+fn run(state: &AppState, request: Request, cancel: &AtomicBool) -> ApiResult<Preview> {
+    let started = Instant::now();
+    let Request {
+        template,
+        prior,
+        image,
+    } = request;
+    let coarse = state
+        .store
+        .preview_template(template)
+        .map_err(ApiError::internal)?;
+    let annotations = Annotations {
+        version: VERSION,
+        images: vec![image],
+    };
+    if let Err(issues) = annotations.validate(&coarse.surface) {
+        return Err(ApiError::invalid(
+            "invalid_annotations",
+            format!(
+                "{} problems with the clicks: {}",
+                issues.len(),
+                issues
+                    .iter()
+                    .map(|i| i.to_string())
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            ),
+        )
+        .details(json!({ "issues": issues })));
+    }
+    let tets = coarse.tets.tets.len();
+    let (bounds, bound) = match prior {
+        Some(p) => (
+            state
+                .store
+                .preview_bounds(template.id, p, &coarse)
+                .map_err(ApiError::internal)?,
+            None,
+        ),
+        None => {
+            let c = FitParams::default().uniform_max;
+            (Arc::new(vec![c; tets]), Some(c))
+        }
+    };
+    let [image] = annotations.images.try_into().expect("one image");
+    let fit = preview::preview(&coarse, &image, &bounds, cancel).map_err(refused)?;
+    let fitted = fit.images.into_iter().next().expect("one image fitted");
+    let positions: Vec<u8> = fitted
+        .surface
+        .iter()
+        .flat_map(|v| {
+            v.iter()
+                .flat_map(|c| (*c as f32).to_le_bytes())
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    Ok(Preview {
+        prior_id: prior.map(|p| p.id),
+        bound,
+        tets,
+        camera: fitted.camera,
+        surface: Surface {
+            vertices: fitted.surface.len(),
+            positions: base64::engine::general_purpose::STANDARD.encode(positions),
+        },
+        clicks: fitted.clicks,
+        reprojection_rmse_px: fitted.reprojection_rmse_px,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// A preview that did not fit, as an API error: the clicks' fault (no
+/// camera, or a convex problem they make unsolvable) or the server's.
+fn refused(e: FitError) -> ApiError {
+    match e {
+        FitError::Camera { .. } | FitError::NoConsensus { .. } | FitError::Solve(_) => {
+            ApiError::invalid("preview_failed", e.to_string())
+        }
+        FitError::Annotations(m) => ApiError::invalid("invalid_annotations", m),
+        FitError::Cancelled => {
+            ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "cancelled", e.to_string())
+        }
+        e => ApiError::internal(e.to_string()),
+    }
+}

@@ -1,0 +1,152 @@
+//! `POST /v1/templates/{id}/preview` (issue 21): a read token's live fit of
+//! one image, the template's newest prior, a moved click, and bad input.
+
+use crate::harness::*;
+use base64::Engine;
+use fauna::mesh::Vec3;
+use serde_json::{json, Value};
+
+/// The deformed surface of a preview's answer.
+fn surface(preview: &Value) -> Vec<Vec3> {
+    let bytes = base64::engine::general_purpose::STANDARD
+        .decode(preview["surface"]["positions"].as_str().unwrap())
+        .unwrap();
+    let floats: Vec<f64> = bytes
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64)
+        .collect();
+    floats
+        .chunks_exact(3)
+        .map(|c| Vec3::new(c[0], c[1], c[2]))
+        .collect()
+}
+
+/// The pixel of `x` under the answer's camera.
+fn project(preview: &Value, x: &Vec3) -> [f64; 2] {
+    let camera: fauna::camera::WeakPerspective =
+        serde_json::from_value(preview["camera"].clone()).unwrap();
+    camera.project(x)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_read_token_previews_one_image_and_gets_bad_input_named() {
+    let (write, read) = ("write-token-0123456789", "read-token-0123456789");
+    let tokens =
+        fauna::service::auth::Tokens::parse(&format!("write {write}\nread {read}\n")).unwrap();
+    let mut server = TestServer::start(|c| c.tokens = Some(tokens)).await;
+    let api = server.api.with_token(write);
+    let reader = server.api.with_token(read);
+    let tid = api.upload_template("quad", TARGET_TETS).await["id"]
+        .as_i64()
+        .unwrap();
+    let path = format!("/v1/templates/{tid}/preview");
+    let image = annotations(&[0])["images"][0].clone();
+
+    // cold: the fixed bound, every vertex of the template, clicks fitted
+    let r = reader.post(&path, &json!({ "image": image })).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let cold = r.json();
+    assert_eq!(cold["prior_id"], Value::Null);
+    assert_eq!(cold["bound"], 2.0);
+    let template = &synth().0.template.mesh;
+    let positions = surface(&cold);
+    assert_eq!(positions.len(), template.positions.len());
+    assert_eq!(cold["surface"]["vertices"], positions.len());
+    let clicks = cold["clicks"].as_array().unwrap();
+    assert_eq!(clicks.len(), image["clicks"].as_array().unwrap().len());
+    // exact clicks of a posed animal: the bent surface meets them
+    let rmse = cold["reprojection_rmse_px"].as_f64().unwrap();
+    assert!(rmse < 3.0, "reprojection RMSE {rmse} px");
+    assert!(clicks.iter().all(|c| c["suspect"] == false), "{clicks:?}");
+    // the verdicts are the answer's own surface under its own camera
+    for (click, sent) in clicks.iter().zip(image["clicks"].as_array().unwrap()) {
+        if let Some(v) = sent["vertex"].as_u64() {
+            let [u, w] = project(&cold, &positions[v as usize]);
+            let fitted = [
+                click["fitted_x"].as_f64().unwrap(),
+                click["fitted_y"].as_f64().unwrap(),
+            ];
+            assert!((u - fitted[0]).abs() < 1e-2 && (w - fitted[1]).abs() < 1e-2);
+        }
+    }
+
+    // the same image with one click moved: the fit follows it
+    let mut moved = image.clone();
+    moved["clicks"][0]["x"] = json!(moved["clicks"][0]["x"].as_f64().unwrap() + 4.0);
+    let r = reader.post(&path, &json!({ "image": moved })).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let moved_px = r.json()["clicks"][0]["fitted_x"].as_f64().unwrap();
+    assert_ne!(moved_px, clicks[0]["fitted_x"].as_f64().unwrap());
+    // nothing is kept between previews: the same clicks, the same answer
+    let again = reader.post(&path, &json!({ "image": image })).await.json();
+    assert_eq!(again["surface"], cold["surface"]);
+
+    // bad input, each named
+    let code = |r: &fauna::service::client::Reply| {
+        (
+            r.status,
+            r.json()["error"]["code"].as_str().unwrap_or("").to_string(),
+        )
+    };
+    let mut few = image.clone();
+    few["clicks"] = json!(image["clicks"].as_array().unwrap()[..5]);
+    let cases = [
+        (json!({ "image": few }), 422, "invalid_annotations"),
+        (
+            json!({ "image": image, "token": "a warm start" }),
+            422,
+            "invalid_body",
+        ),
+        (json!({ "image": image, "prior_id": 999 }), 404, "not_found"),
+        (json!({ "clicks": [] }), 422, "invalid_body"),
+    ];
+    for (body, status, expected) in cases {
+        let r = reader.post(&path, &body).await;
+        assert_eq!(code(&r), (status, expected.to_string()), "{body}");
+    }
+    let r = reader
+        .post("/v1/templates/999/preview", &json!({ "image": image }))
+        .await;
+    assert_eq!(code(&r), (404, "not_found".to_string()));
+    let r = server.api.post(&path, &json!({ "image": image })).await;
+    assert_eq!(r.status, 401);
+
+    // with a stored prior, the template's newest is the default
+    let set = api.annotate(tid, &[1, 2]).await;
+    let job = api
+        .submit(&json!({
+            "template_id": tid, "annotation_set_id": set, "mode": "proposed",
+            "params": { "steps": 2, "max_iter": 2 }
+        }))
+        .await;
+    let job = job["id"].as_i64().unwrap();
+    assert_eq!(
+        api.wait_for(job, &["succeeded"]).await["status"],
+        "succeeded"
+    );
+    let r = api
+        .post(
+            "/v1/priors",
+            &json!({ "job_id": job, "species": "quadruped", "name": "preview" }),
+        )
+        .await;
+    assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
+    let pid = r.json()["id"].as_i64().unwrap();
+    let r = reader.post(&path, &json!({ "image": image })).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let with_prior = r.json();
+    assert_eq!(with_prior["prior_id"], pid);
+    assert_eq!(with_prior["bound"], Value::Null);
+    let named = reader
+        .post(&path, &json!({ "image": image, "prior_id": pid }))
+        .await
+        .json();
+    assert_eq!(named["surface"], with_prior["surface"]);
+    // a preview's outcomes are counted
+    let metrics = String::from_utf8(server.api.get("/metrics").await.body).unwrap();
+    assert!(
+        metrics.contains("fauna_previews_total{outcome=\"answered\"} 5"),
+        "{metrics}"
+    );
+    server.stop().await;
+}
