@@ -1097,7 +1097,11 @@ components:
       additionalProperties: false
       required: [image]
       properties:
-        image: { $ref: "#/components/schemas/AnnotatedImage" }
+        image:
+          allOf:
+            - $ref: "#/components/schemas/AnnotatedImage"
+            - properties:
+                clicks: { maxItems: 500, description: "At most 500: a preview answers at once." }
         prior_id:
           type: [integer, "null"]
           format: int64

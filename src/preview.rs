@@ -23,6 +23,9 @@ use std::sync::atomic::AtomicBool;
 /// The coarse tet mesh's target size: a few hundred tets (measured against
 /// 300: EXPERIMENTS.md).
 pub const PREVIEW_TARGET_TETS: usize = 200;
+/// The most clicks a preview takes: it answers at once, and the robust
+/// fit's tests between clicks grow with their square.
+pub const MAX_CLICKS: usize = 500;
 /// Schedule steps (the bounds ramp from 1.01 to the prior's, as in a
 /// `prior` fit).
 const STEPS: usize = 3;

@@ -107,6 +107,11 @@ fn openapi_and_the_web_form_state_the_librarys_limits() {
     let image = &doc["components"]["schemas"]["Annotations"]["properties"]["images"]["items"];
     let clicks = &resolve(doc, image)["properties"]["clicks"];
     assert_eq!(clicks["minItems"], fauna::annotations::MIN_CLICKS);
+    let preview = &doc["components"]["schemas"]["PreviewRequest"]["properties"]["image"];
+    assert_eq!(
+        preview["allOf"][1]["properties"]["clicks"]["maxItems"],
+        fauna::preview::MAX_CLICKS
+    );
     let form = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/web/ui/view-jobs.js"))
         .unwrap();
     for line in [

@@ -90,8 +90,11 @@ async fn a_read_token_previews_one_image_and_gets_bad_input_named() {
     };
     let mut few = image.clone();
     few["clicks"] = json!(image["clicks"].as_array().unwrap()[..5]);
+    let mut many = image.clone();
+    many["clicks"] = json!(vec![image["clicks"][0].clone(); 501]);
     let cases = [
         (json!({ "image": few }), 422, "invalid_annotations"),
+        (json!({ "image": many }), 422, "invalid_annotations"),
         (
             json!({ "image": image, "token": "a warm start" }),
             422,

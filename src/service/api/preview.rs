@@ -62,6 +62,17 @@ pub async fn preview(
     Json(body): Json<PreviewRequest>,
 ) -> ApiResult<axum::Json<Preview>> {
     let template = find(&state, id).await?;
+    if body.image.clicks.len() > preview::MAX_CLICKS {
+        return Err(ApiError::invalid(
+            "invalid_annotations",
+            format!(
+                "a preview takes at most {} clicks, not {}",
+                preview::MAX_CLICKS,
+                body.image.clicks.len()
+            ),
+        )
+        .details(json!({ "field": "image.clicks" })));
+    }
     let prior = match body.prior_id {
         Some(prior_id) => {
             let prior = priors::get(&state.db, prior_id)
