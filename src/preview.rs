@@ -12,6 +12,7 @@
 //! `prior` fit of the same clicks, a preview from rest 0.06–0.5%.
 
 use crate::annotations::{AnnotatedImage, Annotations, VERSION};
+use crate::fit::output::{PriorError, StiffnessFile};
 use crate::fit::{fit, FitError, FitJob, FitParams, FitResult, Mode};
 use crate::mesh::Vec3;
 use crate::prepare::{PrepareParams, PreparedTemplate};
@@ -89,6 +90,16 @@ pub fn coarse_bounds(fine: &TetMesh, bounds: &[f64], coarse: &TetMesh) -> Vec<f6
             }
         })
         .collect()
+}
+
+/// The bounds of the prior `prior` (learned on any tet mesh of the
+/// template) on the preview tets `coarse` ([`coarse_bounds`]).
+pub fn prior_bounds(prior: &StiffnessFile, coarse: &TetMesh) -> Result<Vec<f64>, PriorError> {
+    Ok(coarse_bounds(
+        &prior.tet_mesh()?,
+        prior.checked_bounds()?,
+        coarse,
+    ))
 }
 
 /// Fits `image` to `template` (the coarse one) under the fixed bounds

@@ -95,15 +95,16 @@ pub fn run(args: &PreviewBench) -> Result<()> {
         .enable_all()
         .build()?;
     let (prior, sequences) = runtime.block_on(serve(args, &set, learn, held_out))?;
-    fidelity(&set, &prior, held_out, &sequences)
+    fidelity(&set, &prior, &sequences)
 }
 
 /// One held-out view's previews: (clicks sent, client seconds, server
-/// seconds) of each answered one, the refusals, and the last answer.
+/// seconds) of each answered one, the refusals, and the last image sent with
+/// its answer (null when refused).
 struct Sequence {
     timings: Vec<(usize, f64, f64)>,
     refused: Vec<String>,
-    last: Value,
+    last: (AnnotatedImage, Value),
 }
 
 async fn serve(
@@ -187,7 +188,7 @@ async fn serve(
         let mut sequence = Sequence {
             timings: Vec::new(),
             refused: Vec::new(),
-            last: Value::Null,
+            last: (image.clone(), Value::Null),
         };
         let mut sent = image.clone();
         let steps = (6..=image.clicks.len()).map(|n| (n, None)).chain(
@@ -209,14 +210,14 @@ async fn serve(
                 sequence
                     .refused
                     .push(format!("{} clicks: {}", n, answer["error"]["message"]));
-                sequence.last = Value::Null;
+                sequence.last = (sent.clone(), Value::Null);
                 continue;
             }
             check(&r, 200, &format!("previewing {} with {n} clicks", image.id))?;
             sequence
                 .timings
                 .push((n, seconds, answer["seconds"].as_f64().unwrap_or(f64::NAN)));
-            sequence.last = answer;
+            sequence.last = (sent.clone(), answer);
         }
         sequences.push(sequence);
     }
@@ -293,14 +294,9 @@ fn report_latency(sequences: &[Sequence], fits: usize) {
     }
 }
 
-/// Each view's last preview against the full `prior` fit of its clicks
-/// (the last preview's: every click, the last one moved) on the coarse tets.
-fn fidelity(
-    set: &PoseSet,
-    prior: &StiffnessFile,
-    held_out: &[AnnotatedImage],
-    sequences: &[Sequence],
-) -> Result<()> {
+/// Each view's last preview against the full `prior` fit of its clicks on
+/// the coarse tets.
+fn fidelity(set: &PoseSet, prior: &StiffnessFile, sequences: &[Sequence]) -> Result<()> {
     let coarse = prepare(
         &set.template,
         None,
@@ -308,19 +304,16 @@ fn fidelity(
         Mesher::InProcess,
         Vec::new(),
     )?;
-    let fine = fauna::tet::TetMesh {
-        vertices: prior.rest_vertices.clone(),
-        tets: prior.tets.clone(),
-    };
-    let bounds = preview::coarse_bounds(&fine, &prior.bound, &coarse.tets);
+    let bounds = preview::prior_bounds(prior, &coarse.tets)?;
     let mut distances = Vec::new();
-    for (image, sequence) in held_out.iter().zip(sequences) {
-        let mut last = image.clone();
-        let k = (image.clicks.len() - 1) / 5 * 5;
-        last.clicks[k].x += 3.0;
+    for Sequence {
+        last: (sent, answer),
+        ..
+    } in sequences
+    {
         let annotations = Annotations {
             version: VERSION,
-            images: vec![last],
+            images: vec![sent.clone()],
         };
         let params = FitParams::default();
         let job = FitJob {
@@ -339,16 +332,16 @@ fn fidelity(
         ) {
             Ok(full) => full,
             Err(e) => {
-                println!("{}: the full prior fit fails ({e})", image.id);
+                println!("{}: the full prior fit fails ({e})", sent.id);
                 continue;
             }
         };
         let seconds = started.elapsed().as_secs_f64();
-        if sequence.last.is_null() {
-            println!("{}: its last preview was refused", image.id);
+        if answer.is_null() {
+            println!("{}: its last preview was refused", sent.id);
             continue;
         }
-        let previewed = positions(&sequence.last)?;
+        let previewed = positions(answer)?;
         // as Table 1 scores a surface: similarity-aligned, in units of the
         // reference's diagonal (the shape's global turn trades against the
         // camera's, so the frames of two fits differ by a rotation)
@@ -358,11 +351,11 @@ fn fidelity(
 
         println!(
             "{}: the last preview is {:.3}% of the diagonal from the full prior fit on {} tets ({:.1} s; preview RMSE {:.2} px, full {:.2} px)",
-            image.id,
+            sent.id,
             100.0 * mean,
             coarse.tets.tets.len(),
             seconds,
-            sequence.last["reprojection_rmse_px"].as_f64().unwrap_or(f64::NAN),
+            answer["reprojection_rmse_px"].as_f64().unwrap_or(f64::NAN),
             full.images[0].reprojection_rmse_px,
         );
         distances.push(mean);

@@ -49,6 +49,8 @@ pub enum PriorError {
     OtherTetMesh(TetMeshMismatch),
     #[error("the prior's bounds must be one finite value ≥ 1 per tet")]
     Bounds,
+    #[error("the prior's tets name vertices it does not have")]
+    TetMesh,
 }
 
 impl StiffnessFile {
@@ -79,12 +81,30 @@ impl StiffnessFile {
     pub fn prior_for(&self, template: &PreparedTemplate) -> Result<Vec<f64>, PriorError> {
         self.check_tet_mesh(&template.tets, template.normalization.scale)
             .map_err(PriorError::OtherTetMesh)?;
+        Ok(self.checked_bounds()?.to_vec())
+    }
+
+    /// The bounds c_j, one finite value ≥ 1 per tet.
+    pub fn checked_bounds(&self) -> Result<&[f64], PriorError> {
         if self.bound.len() != self.tets.len()
             || self.bound.iter().any(|c| !(c.is_finite() && *c >= 1.0))
         {
             return Err(PriorError::Bounds);
         }
-        Ok(self.bound.clone())
+        Ok(&self.bound)
+    }
+
+    /// The tet mesh this file's bounds belong to, when its tets name its
+    /// own vertices.
+    pub fn tet_mesh(&self) -> Result<TetMesh, PriorError> {
+        let n = self.rest_vertices.len();
+        if self.tets.iter().flatten().any(|&v| v as usize >= n) {
+            return Err(PriorError::TetMesh);
+        }
+        Ok(TetMesh {
+            vertices: self.rest_vertices.clone(),
+            tets: self.tets.clone(),
+        })
     }
 }
 

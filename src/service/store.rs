@@ -15,13 +15,12 @@
 use super::db::priors::PriorRow;
 use super::db::results::ResultFile;
 use super::db::templates::TemplateRow;
-use crate::fit::output::StiffnessFile;
+use crate::fit::output::{PriorError, StiffnessFile};
 use crate::fsutil::write_atomic;
 use crate::mesh::io::{read_mesh_bytes, MeshError, MeshErrorKind, MeshFormat, ReadOptions};
 use crate::mesh::SurfaceMesh;
 use crate::prepare::{prepare, ChildLimits, Mesher, PrepareError, PrepareParams, PreparedTemplate};
 use crate::preview;
-use crate::tet::TetMesh;
 use sha2::{Digest, Sha256};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -34,16 +33,16 @@ pub fn free_bytes(path: &Path) -> std::io::Result<u64> {
     Ok(stats.f_bavail.saturating_mul(stats.f_frsize))
 }
 
-/// Why a stored prior cannot bound a preview.
+/// Why a stored prior's `stiffness.json` cannot be used.
 #[derive(Debug, thiserror::Error)]
-pub enum PreviewPriorError {
+pub enum PriorFileError {
     /// The file is unreadable or does not match its checksum.
     #[error("the prior's file: {0}")]
     Io(#[from] std::io::Error),
     #[error("the prior's stiffness.json: {0}")]
     Json(#[from] serde_json::Error),
-    #[error("the prior's stiffness.json has no finite bound ≥ 1 per tet")]
-    Bounds,
+    #[error(transparent)]
+    Prior(#[from] PriorError),
 }
 
 /// Why a stored template could not be read or prepared again.
@@ -240,6 +239,12 @@ impl Store {
         Ok(prepared)
     }
 
+    /// The `stiffness.json` of prior `prior`, checked against its checksum.
+    pub fn prior_file(&self, prior: &PriorRow) -> Result<StiffnessFile, PriorFileError> {
+        let bytes = self.read_checked(&prior.file, &prior.sha256)?;
+        Ok(serde_json::from_slice(&bytes)?)
+    }
+
     /// The bounds of prior `prior` on the preview tets `coarse` of template
     /// `template` (blocking: reads the prior's file on first use).
     pub fn preview_bounds(
@@ -247,7 +252,7 @@ impl Store {
         template: i64,
         prior: &PriorRow,
         coarse: &PreparedTemplate,
-    ) -> Result<Arc<Vec<f64>>, PreviewPriorError> {
+    ) -> Result<Arc<Vec<f64>>, PriorFileError> {
         let key = (template, prior.id);
         if let Some(b) = self
             .preview_bounds
@@ -257,23 +262,10 @@ impl Store {
         {
             return Ok(b);
         }
-        let bytes = self.read_checked(&prior.file, &prior.sha256)?;
-        let file: StiffnessFile = serde_json::from_slice(&bytes)?;
-        let fine = TetMesh {
-            vertices: file.rest_vertices.clone(),
-            tets: file.tets.clone(),
-        };
-        let usable = file.bound.len() == fine.tets.len()
-            && fine
-                .tets
-                .iter()
-                .flatten()
-                .all(|&v| (v as usize) < fine.vertices.len())
-            && file.bound.iter().all(|c| c.is_finite() && *c >= 1.0);
-        if !usable {
-            return Err(PreviewPriorError::Bounds);
-        }
-        let bounds = Arc::new(preview::coarse_bounds(&fine, &file.bound, &coarse.tets));
+        let bounds = Arc::new(preview::prior_bounds(
+            &self.prior_file(prior)?,
+            &coarse.tets,
+        )?);
         if let Ok(mut map) = self.preview_bounds.lock() {
             map.insert(key, bounds.clone());
         }

@@ -7,7 +7,7 @@ use super::db::jobs::{self, Beat, Claim, JobRow, JobStatus, Outcome};
 use super::db::results::ResultFile;
 use super::db::{annotation_sets, priors, templates};
 use super::state::{AppState, RunningFit};
-use super::store::TemplateError;
+use super::store::{PriorFileError, TemplateError};
 use crate::annotations::{Annotations, AnnotationsError};
 use crate::fit::output::StiffnessFile;
 use crate::fit::{fit_into, FitError, FitRequest, JobError, Mode, ProgressRecord};
@@ -81,10 +81,8 @@ enum InputError {
     Annotations(#[from] AnnotationsError),
     #[error(transparent)]
     Template(#[from] TemplateError),
-    #[error("the prior's file: {0}")]
-    PriorFile(std::io::Error),
-    #[error("the prior's stiffness.json: {0}")]
-    PriorJson(serde_json::Error),
+    #[error(transparent)]
+    Prior(#[from] PriorFileError),
     #[error("loading the job's inputs: {0}")]
     Thread(#[from] tokio::task::JoinError),
 }
@@ -111,16 +109,7 @@ async fn inputs(state: &Arc<AppState>, job: &JobRow) -> Result<Inputs, InputErro
     let st = state.clone();
     tokio::task::spawn_blocking(move || {
         let template = st.store.prepared(&template)?;
-        let prior = match prior_row {
-            Some(p) => {
-                let bytes = st
-                    .store
-                    .read_checked(&p.file, &p.sha256)
-                    .map_err(InputError::PriorFile)?;
-                Some(serde_json::from_slice(&bytes).map_err(InputError::PriorJson)?)
-            }
-            None => None,
-        };
+        let prior = prior_row.map(|p| st.store.prior_file(&p)).transpose()?;
         Ok(Inputs {
             template,
             annotations,
