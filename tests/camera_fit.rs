@@ -301,6 +301,41 @@ fn extreme_units_are_handled() {
     }
 }
 
+/// Clicks whose vertical spread is a fiftieth of what the points' layout
+/// implies (as when a template far from the photo's pose is clicked): the
+/// affine fit collapses the y axis (αy ≈ αx / 50), so free scales find no
+/// usable camera and the fit falls back to square pixels.
+#[test]
+fn clicks_that_collapse_an_axis_get_a_square_pixel_camera() {
+    for seed in 0..10 {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let truth = random_camera(&mut rng, true);
+        let points = box_points(&mut rng, 12);
+        let pixels: Vec<[f64; 2]> = clicks(&truth, &points)
+            .iter()
+            .map(|p| [p[0], 240.0 + (p[1] - 240.0) / 50.0])
+            .collect();
+        let pixels = noisy(&pixels, 0.5, &mut rng);
+        let fit = fit_weak_perspective(&points, &pixels, &FREE)
+            .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        assert_eq!(fit.camera.scale[0], fit.camera.scale[1], "seed {seed}");
+        // better than the camera that puts every click at their centroid
+        let n = pixels.len() as f64;
+        let centroid = [0, 1].map(|k| pixels.iter().map(|p| p[k]).sum::<f64>() / n);
+        let spread = (pixels
+            .iter()
+            .map(|p| (p[0] - centroid[0]).powi(2) + (p[1] - centroid[1]).powi(2))
+            .sum::<f64>()
+            / (2.0 * n))
+            .sqrt();
+        assert!(
+            fit.rmse < spread,
+            "seed {seed}: rmse {} px, spread {spread} px",
+            fit.rmse
+        );
+    }
+}
+
 fn error_of(points: &[Vec3], pixels: &[[f64; 2]]) -> CameraError {
     fit_weak_perspective(points, pixels, &FREE).unwrap_err()
 }

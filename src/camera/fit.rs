@@ -15,6 +15,12 @@
 //! family. Flat point sets (smallest principal spread below 10% of the
 //! largest) get these planar starts as well as the full affine one,
 //! whose out-of-plane column is then mostly noise.
+//!
+//! **Collapsed axes.** Clicks that no camera explains well (a template far
+//! from the photo's pose, a few clicks) can drive free scales apart until
+//! one axis collapses ([`MIN_ASPECT`]). The fit is then done again with
+//! square pixels, which cannot collapse an axis; only when that fails too
+//! is it an error.
 
 use super::{WeakPerspective, MIN_POINTS};
 use crate::mesh::Vec3;
@@ -122,14 +128,26 @@ pub fn fit_weak_perspective(
         x_svd,
         p,
     } = Frames::of(points, pixels)?;
-    let square = options.square_pixels;
     let unweighted = vec![1.0; points.len()];
-    let best = initial_cameras(&x_svd, &p, square)
-        .into_iter()
-        .map(|start| refine(start, &x, &p, &unweighted, square))
-        .min_by(|a, b| a.cost.total_cmp(&b.cost))
-        .ok_or(CameraError::Degenerate)?;
+    let best = with_square_fallback(options, |square| {
+        initial_cameras(&x_svd, &p, square)
+            .into_iter()
+            .map(|start| refine(start, &x, &p, &unweighted, square))
+            .filter(|fit| is_usable(&fit.camera))
+            .min_by(|a, b| a.cost.total_cmp(&b.cost))
+    })?;
     finish(&best, &world, &image, points, pixels)
+}
+
+/// `fit(square_pixels)` as `options` ask, and with square pixels when that
+/// finds no usable camera (module docs: collapsed axes).
+fn with_square_fallback(
+    options: &CameraFitOptions,
+    fit: impl Fn(bool) -> Option<Refined>,
+) -> Result<Refined, CameraError> {
+    fit(options.square_pixels)
+        .or_else(|| (!options.square_pixels).then(|| fit(true)).flatten())
+        .ok_or(CameraError::Degenerate)
 }
 
 /// Refines `start` by Levenberg–Marquardt on the weighted reprojection error
@@ -156,7 +174,13 @@ pub fn refine_weak_perspective(
     let frames = Frames::of(points, pixels)?;
     let root: Vec<f64> = weights.iter().map(|w| w.sqrt()).collect();
     let start = normalise(start, &frames.world, &frames.image);
-    let refined = refine(start, &frames.x, &frames.p, &root, options.square_pixels);
+    let refined = with_square_fallback(options, |square| {
+        let mut start = start;
+        if square {
+            start.scale = [0.5 * (start.scale[0] + start.scale[1]); 2];
+        }
+        Some(refine(start, &frames.x, &frames.p, &root, square)).filter(|r| is_usable(&r.camera))
+    })?;
     finish(&refined, &frames.world, &frames.image, points, pixels)
 }
 

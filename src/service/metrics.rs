@@ -1,10 +1,11 @@
 //! `/metrics` in the Prometheus text format: HTTP requests by route and
-//! status, a histogram of fit seconds, live previews by outcome, and (read
-//! at scrape time) jobs by state.
+//! status, a histogram of fit seconds, live previews by outcome and those
+//! being fitted, and (read at scrape time) jobs by state.
 
 use super::db::jobs::JobStatus;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
 
 const FIT_BUCKETS: [f64; 10] = [0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0, 900.0, 3600.0];
@@ -14,6 +15,17 @@ pub struct Metrics {
     requests: Mutex<BTreeMap<(String, String, u16), u64>>,
     fits: Mutex<Histogram>,
     previews: Mutex<BTreeMap<&'static str, u64>>,
+    previews_running: AtomicU64,
+}
+
+/// A live preview being fitted, counted in `fauna_previews_running` until
+/// dropped.
+pub struct RunningPreview<'a>(&'a Metrics);
+
+impl Drop for RunningPreview<'_> {
+    fn drop(&mut self) {
+        self.0.previews_running.fetch_sub(1, Ordering::Relaxed);
+    }
 }
 
 #[derive(Default)]
@@ -41,6 +53,12 @@ impl Metrics {
             h.count += 1;
             h.sum += seconds;
         }
+    }
+
+    /// A live preview starts its fit.
+    pub fn preview_running(&self) -> RunningPreview<'_> {
+        self.previews_running.fetch_add(1, Ordering::Relaxed);
+        RunningPreview(self)
     }
 
     /// A live preview ended: `answered`, `refused` (its input) or
@@ -74,6 +92,11 @@ impl Metrics {
                 let _ = writeln!(out, "fauna_previews_total{{outcome=\"{outcome}\"}} {n}");
             }
         }
+        let _ = writeln!(
+            out,
+            "# HELP fauna_previews_running Live previews being fitted now.\n# TYPE fauna_previews_running gauge\nfauna_previews_running {}",
+            self.previews_running.load(Ordering::Relaxed)
+        );
         out.push_str("# HELP fauna_http_requests_total HTTP requests by route and status.\n# TYPE fauna_http_requests_total counter\n");
         if let Ok(map) = self.requests.lock() {
             for ((method, route, status), n) in map.iter() {

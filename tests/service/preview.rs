@@ -153,3 +153,70 @@ async fn a_read_token_previews_one_image_and_gets_bad_input_named() {
     );
     server.stop().await;
 }
+
+/// `/metrics`' line `name value`, as a number (0 when absent).
+async fn metric(api: &Api, name: &str) -> f64 {
+    let text = String::from_utf8(api.get("/metrics").await.body).unwrap();
+    text.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
+        .unwrap_or(0.0)
+}
+
+/// Polls `/metrics` until `name` reads `value`.
+async fn wait_for_metric(api: &Api, name: &str, value: f64) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while metric(api, name).await != value {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "{name} is not {value} after 120 s"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_preview_whose_client_leaves_stops() {
+    use tokio::io::AsyncWriteExt;
+    let mut server = TestServer::start(|c| c.preview_threads = 1).await;
+    let api = server.api.clone();
+    let tid = api.upload_template("quad", TARGET_TETS).await["id"]
+        .as_i64()
+        .unwrap();
+    let path = format!("/v1/templates/{tid}/preview");
+    // the most clicks a preview takes (the image's, repeated a pixel apart):
+    // a preview that runs for seconds
+    let image = annotations(&[0])["images"][0].clone();
+    let mut slow = image.clone();
+    let clicks = image["clicks"].as_array().unwrap();
+    slow["clicks"] = (0..fauna::preview::MAX_CLICKS)
+        .map(|k| {
+            let mut click = clicks[k % clicks.len()].clone();
+            click["x"] = json!(click["x"].as_f64().unwrap() + (k / clicks.len()) as f64 * 0.1);
+            click
+        })
+        .collect();
+    let body = serde_json::to_vec(&json!({ "image": slow })).unwrap();
+    let addr = server.server.as_ref().unwrap().addr;
+    let mut client = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let head = format!(
+        "POST {path} HTTP/1.1\r\nhost: {addr}\r\ncontent-type: application/json\r\ncontent-length: {}\r\n\r\n",
+        body.len()
+    );
+    client.write_all(head.as_bytes()).await.unwrap();
+    client.write_all(&body).await.unwrap();
+    wait_for_metric(&api, "fauna_previews_running", 1.0).await;
+    // the client goes away mid-fit: the fit stops, and its thread is free
+    drop(client);
+    wait_for_metric(&api, "fauna_previews_running", 0.0).await;
+    assert_eq!(
+        metric(&api, "fauna_previews_total{outcome=\"cancelled\"}").await,
+        1.0
+    );
+    assert_eq!(
+        metric(&api, "fauna_previews_total{outcome=\"answered\"}").await,
+        0.0
+    );
+    let r = api.post(&path, &json!({ "image": image })).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    server.stop().await;
+}

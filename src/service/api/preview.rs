@@ -110,14 +110,17 @@ pub async fn preview(
             prior: prior.as_ref(),
             image: body.image,
         };
+        let running = st.metrics.preview_running();
         // a panic in a rayon task would abort the process
         let answer = std::panic::catch_unwind(AssertUnwindSafe(|| run(&st, request, &cancel)))
             .unwrap_or_else(|_| Err(ApiError::internal("the preview panicked")));
+        // counted before it stops running, so a scrape sees both or neither
         st.metrics.preview(match &answer {
             Ok(_) => "answered",
             Err(e) if e.code == "cancelled" => "cancelled",
             Err(_) => "refused",
         });
+        drop(running);
         let _ = sender.send(answer);
     });
     let preview = answer
