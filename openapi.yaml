@@ -300,6 +300,7 @@ paths:
         "401": { $ref: "#/components/responses/Error" }
         "403": { $ref: "#/components/responses/Error" }
         "404": { $ref: "#/components/responses/Error" }
+        "409": { $ref: "#/components/responses/Error" }
         "413": { $ref: "#/components/responses/Error" }
         "415": { $ref: "#/components/responses/Error" }
         "422":
@@ -351,6 +352,7 @@ paths:
         "401": { $ref: "#/components/responses/Error" }
         "403": { $ref: "#/components/responses/Error" }
         "404": { $ref: "#/components/responses/Error" }
+        "409": { $ref: "#/components/responses/Error" }
         "413": { $ref: "#/components/responses/Error" }
         "415": { $ref: "#/components/responses/Error" }
         "422": { $ref: "#/components/responses/Error" }
@@ -406,6 +408,7 @@ paths:
         "401": { $ref: "#/components/responses/Error" }
         "403": { $ref: "#/components/responses/Error" }
         "404": { $ref: "#/components/responses/Error" }
+        "409": { $ref: "#/components/responses/Error" }
         "413": { $ref: "#/components/responses/Error" }
         "415": { $ref: "#/components/responses/Error" }
         "422": { $ref: "#/components/responses/Error" }
@@ -651,7 +654,9 @@ components:
         invalid_path, invalid_header; 401 unauthorized, invalid_token; 403
         forbidden; 404 not_found; 405 method_not_allowed; 409
         template_in_use, prior_in_use, prior_exists, job_finished,
-        job_not_succeeded; 413 payload_too_large; 414 uri_too_long; 415
+        job_not_succeeded, concurrent_change (on PostgreSQL, a request
+        that committed first deleted or created a row this one uses:
+        retry); 413 payload_too_large; 414 uri_too_long; 415
         unsupported_media_type; 431 headers_too_large;
         422 invalid_body, invalid_mesh, invalid_format, invalid_field,
         missing_mesh, invalid_annotations, invalid_photo, annotation_set_mismatch,

@@ -41,6 +41,10 @@ pub enum BenchCommand {
     /// how far the preview lies from the full `prior` fit.
     #[cfg(feature = "service")]
     Preview(super::bench_preview::PreviewBench),
+    /// The job queue with 1, 2 and 3 workers on SQLite and PostgreSQL:
+    /// jobs per hour, claim latency, API latency while the workers are busy.
+    #[cfg(feature = "service")]
+    Queue(super::bench_queue::QueueBench),
 }
 
 #[derive(Debug, Args)]
@@ -95,6 +99,8 @@ pub fn run(command: BenchCommand) -> Result<()> {
         BenchCommand::Soak(args) => super::bench_soak::run(&args),
         #[cfg(feature = "service")]
         BenchCommand::Preview(args) => super::bench_preview::run(&args),
+        #[cfg(feature = "service")]
+        BenchCommand::Queue(args) => super::bench_queue::run(&args),
     }
 }
 

@@ -10,7 +10,9 @@
 //! the same coarse tets (Table 1's mean distance: similarity-aligned, in
 //! units of the diagonal).
 
-use super::bench_serve::{check, percentile, start_server};
+use super::bench_serve::{
+    check, percentile, post_annotations, start_server, submit, upload_template, wait_for,
+};
 use super::experiment::load_set;
 use anyhow::{bail, Context, Result};
 use base64::Engine;
@@ -20,11 +22,9 @@ use fauna::eval::evaluate;
 use fauna::experiment::{make_views, PoseSet, Protocol};
 use fauna::fit::output::StiffnessFile;
 use fauna::fit::{fit, solver_for, FitJob, FitParams, Mode};
-use fauna::mesh::io::obj_string;
 use fauna::mesh::{SurfaceMesh, Vec3};
 use fauna::prepare::{prepare, Mesher, PrepareParams};
 use fauna::preview;
-use fauna::service::client::Client;
 use serde_json::{json, Value};
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
@@ -116,17 +116,7 @@ async fn serve(
     let (_dir, server, client) = start_server(args.fits).await?;
     let fail = anyhow::Error::msg;
     let started = Instant::now();
-    let t = client
-        .send(
-            axum::http::Method::POST,
-            "/v1/templates?name=bench",
-            &[("content-type", "model/obj")],
-            obj_string(&set.template).into_bytes(),
-        )
-        .await
-        .map_err(fail)?;
-    check(&t, 201, "uploading the template")?;
-    let template = t.json()["id"].as_i64().context("template id")?;
+    let template = upload_template(&client, &set.template, None).await?;
     println!(
         "template prepared (its tets and the preview's) in {:.1} s",
         started.elapsed().as_secs_f64()
@@ -135,15 +125,7 @@ async fn serve(
         version: VERSION,
         images: learn.to_vec(),
     };
-    let a = client
-        .post_json(
-            &format!("/v1/templates/{template}/annotations"),
-            &serde_json::to_value(&annotations)?,
-        )
-        .await
-        .map_err(fail)?;
-    check(&a, 201, "posting the annotations")?;
-    let set_id = a.json()["id"].as_i64().context("annotation set id")?;
+    let set_id = post_annotations(&client, template, &annotations).await?;
     let started = Instant::now();
     let job = submit(
         &client,
@@ -229,36 +211,6 @@ async fn serve(
     server.shutdown().await?;
     report_latency(&sequences, args.fits);
     Ok((prior, sequences))
-}
-
-async fn submit(client: &Client, body: &Value) -> Result<i64> {
-    let r = client
-        .post_json("/v1/jobs", body)
-        .await
-        .map_err(anyhow::Error::msg)?;
-    check(&r, 202, "submitting a job")?;
-    r.json()["id"].as_i64().context("job id")
-}
-
-async fn wait_for(client: &Client, id: i64, status: &str, limit: Duration) -> Result<()> {
-    let deadline = Instant::now() + limit;
-    loop {
-        let job = client
-            .get(&format!("/v1/jobs/{id}"))
-            .await
-            .map_err(anyhow::Error::msg)?
-            .json();
-        if job["status"] == status {
-            return Ok(());
-        }
-        if ["failed", "cancelled", "succeeded"].contains(&job["status"].as_str().unwrap_or("")) {
-            bail!("job {id} ended {} ({})", job["status"], job["error"]);
-        }
-        if Instant::now() > deadline {
-            bail!("job {id} is not {status} after {} s", limit.as_secs());
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
 }
 
 fn report_latency(sequences: &[Sequence], fits: usize) {

@@ -6,11 +6,13 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use fauna::annotations::Annotations;
 use fauna::mesh::io::obj_string;
+use fauna::mesh::SurfaceMesh;
 use fauna::service::client::Client;
 use fauna::service::{self, Config, Server};
 use fauna::synth::{generate, SynthParams};
-use serde_json::json;
+use serde_json::{json, Value};
 use std::time::{Duration, Instant};
 
 #[derive(Debug, Args)]
@@ -52,6 +54,81 @@ pub(super) fn percentile(sorted: &[Duration], p: f64) -> Duration {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
+/// Uploads the OBJ `mesh` as a template (`target_tets`, or the server's
+/// default); returns its id.
+pub(super) async fn upload_template(
+    client: &Client,
+    mesh: &SurfaceMesh,
+    target_tets: Option<usize>,
+) -> Result<i64> {
+    let query = target_tets.map_or(String::new(), |n| format!("&target_tets={n}"));
+    let t = client
+        .send(
+            axum::http::Method::POST,
+            &format!("/v1/templates?name=bench{query}"),
+            &[("content-type", "model/obj")],
+            obj_string(mesh).into_bytes(),
+        )
+        .await
+        .map_err(anyhow::Error::msg)?;
+    check(&t, 201, "uploading the template")?;
+    t.json()["id"].as_i64().context("template id")
+}
+
+/// Posts `annotations` on `template`; returns the set's id.
+pub(super) async fn post_annotations(
+    client: &Client,
+    template: i64,
+    annotations: &Annotations,
+) -> Result<i64> {
+    let a = client
+        .post_json(
+            &format!("/v1/templates/{template}/annotations"),
+            &serde_json::to_value(annotations)?,
+        )
+        .await
+        .map_err(anyhow::Error::msg)?;
+    check(&a, 201, "posting the annotations")?;
+    a.json()["id"].as_i64().context("annotation set id")
+}
+
+pub(super) async fn submit(client: &Client, body: &Value) -> Result<i64> {
+    let r = client
+        .post_json("/v1/jobs", body)
+        .await
+        .map_err(anyhow::Error::msg)?;
+    check(&r, 202, "submitting a job")?;
+    r.json()["id"].as_i64().context("job id")
+}
+
+/// Polls job `id` until its status is `status`; fails if it ends otherwise
+/// or is not there within `limit`.
+pub(super) async fn wait_for(
+    client: &Client,
+    id: i64,
+    status: &str,
+    limit: Duration,
+) -> Result<()> {
+    let deadline = Instant::now() + limit;
+    loop {
+        let job = client
+            .get(&format!("/v1/jobs/{id}"))
+            .await
+            .map_err(anyhow::Error::msg)?
+            .json();
+        if job["status"] == status {
+            return Ok(());
+        }
+        if ["failed", "cancelled", "succeeded"].contains(&job["status"].as_str().unwrap_or("")) {
+            bail!("job {id} ended {} ({})", job["status"], job["error"]);
+        }
+        if Instant::now() > deadline {
+            bail!("job {id} is not {status} after {} s", limit.as_secs());
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
 pub fn run(args: &ServeBench) -> Result<()> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -70,7 +147,10 @@ pub(super) async fn start_server(workers: usize) -> Result<(tempfile::TempDir, S
     );
     config.workers = workers.max(1);
     let server = service::start(config).await?;
-    let client = Client::new(&format!("http://{}", server.addr));
+    let client = Client::new(&format!(
+        "http://{}",
+        server.addr.expect("fauna serve listens")
+    ));
     Ok((dir, server, client))
 }
 
@@ -80,32 +160,13 @@ async fn bench(args: &ServeBench) -> Result<()> {
         images: 4,
         ..SynthParams::default()
     })?;
-    let obj = obj_string(&data.template.mesh).into_bytes();
     let started = Instant::now();
-    let t = client
-        .send(
-            axum::http::Method::POST,
-            &format!("/v1/templates?name=bench&target_tets={}", args.target_tets),
-            &[("content-type", "model/obj")],
-            obj,
-        )
-        .await
-        .map_err(anyhow::Error::msg)?;
-    check(&t, 201, "uploading the template")?;
+    let template = upload_template(&client, &data.template.mesh, Some(args.target_tets)).await?;
     println!(
         "template prepared in {:.1} s",
         started.elapsed().as_secs_f64()
     );
-    let template = t.json()["id"].as_i64().context("template id")?;
-    let a = client
-        .post_json(
-            &format!("/v1/templates/{template}/annotations"),
-            &serde_json::to_value(&data.annotations)?,
-        )
-        .await
-        .map_err(anyhow::Error::msg)?;
-    check(&a, 201, "posting the annotations")?;
-    let set = a.json()["id"].as_i64().context("annotation set id")?;
+    let set = post_annotations(&client, template, &data.annotations).await?;
     // Long unbounded fits: tolerance 0 runs every iteration until cancelled.
     let long = json!({
         "template_id": template, "annotation_set_id": set, "mode": "unbounded",
@@ -113,28 +174,10 @@ async fn bench(args: &ServeBench) -> Result<()> {
     });
     let mut running = Vec::new();
     for _ in 0..args.fits {
-        let r = client
-            .post_json("/v1/jobs", &long)
-            .await
-            .map_err(anyhow::Error::msg)?;
-        check(&r, 202, "submitting a fit")?;
-        running.push(r.json()["id"].as_i64().context("job id")?);
+        running.push(submit(&client, &long).await?);
     }
-    let deadline = Instant::now() + Duration::from_secs(120);
     for &id in &running {
-        loop {
-            let r = client
-                .get(&format!("/v1/jobs/{id}"))
-                .await
-                .map_err(anyhow::Error::msg)?;
-            if r.json()["status"] == "running" {
-                break;
-            }
-            if Instant::now() > deadline {
-                bail!("job {id} did not start");
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
+        wait_for(&client, id, "running", Duration::from_secs(120)).await?;
     }
     println!("{} fits running", running.len());
 

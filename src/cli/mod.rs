@@ -6,6 +6,8 @@ mod bench_compare;
 #[cfg(feature = "service")]
 mod bench_preview;
 #[cfg(feature = "service")]
+mod bench_queue;
+#[cfg(feature = "service")]
 mod bench_serve;
 #[cfg(feature = "service")]
 mod bench_soak;
@@ -67,9 +69,14 @@ enum Command {
     /// Measure fauna's stages and print the figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
-    /// Serve the HTTP API and its fitting workers on a SQLite database.
+    /// Serve the HTTP API and its fitting workers on a SQLite database
+    /// (or a PostgreSQL server's).
     #[cfg(feature = "service")]
     Serve(serve::ServeArgs),
+    /// Run fits only, for a `fauna serve` on the same PostgreSQL database
+    /// and data directory.
+    #[cfg(feature = "service")]
+    Worker(serve::WorkerArgs),
     /// The tet builder's child process (fauna::prepare::isolated).
     #[cfg(feature = "tetgen")]
     #[command(name = fauna::prepare::isolated::CHILD_VERB, hide = true)]
@@ -193,6 +200,8 @@ pub fn run() -> ExitCode {
         Command::Bench(command) => bench::run(command),
         #[cfg(feature = "service")]
         Command::Serve(args) => serve::run(&args),
+        #[cfg(feature = "service")]
+        Command::Worker(args) => serve::run_worker(&args),
         #[cfg(feature = "tetgen")]
         Command::BuildTets { dir } => fauna::prepare::isolated::child_main(&dir)
             .with_context(|| format!("building tets in {}", dir.display())),

@@ -7,6 +7,7 @@ use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 use serde_json::{json, Value};
+use sqlx::error::ErrorKind;
 
 #[derive(Debug)]
 pub struct ApiError {
@@ -155,6 +156,20 @@ impl From<sqlx::Error> for ApiError {
         match &e {
             sqlx::Error::Database(d) if d.code().is_some_and(|c| c == SQLITE_FULL) => {
                 storage_full(format!("database: {e}"))
+            }
+            // A row this request refers to was deleted, or one it creates
+            // was created, by a request that committed first (PostgreSQL
+            // runs write transactions side by side).
+            sqlx::Error::Database(d)
+                if matches!(
+                    d.kind(),
+                    ErrorKind::ForeignKeyViolation | ErrorKind::UniqueViolation
+                ) =>
+            {
+                ApiError::conflict(
+                    "concurrent_change",
+                    format!("a concurrent request changed what this one uses; retry ({e})"),
+                )
             }
             _ => ApiError::internal(format!("database: {e}")),
         }

@@ -1,6 +1,6 @@
 //! `fauna serve`: the HTTP fitting service (docs/design.md §4), a thin shell over
 //! the library: the API ([`api`]) stores templates, annotation sets, jobs and
-//! priors in SQLite ([`db`]) and files ([`store`]); workers ([`worker`]) claim
+//! priors in SQLite or PostgreSQL ([`db`]) and files ([`store`]); workers ([`worker`]) claim
 //! jobs and run [`crate::fit::fit`] on low-priority threads ([`pool`]), writing exactly what
 //! `fauna fit` writes ([`crate::fit::output::write_fit`]).
 //! Both share one [`state::AppState`].
@@ -21,15 +21,17 @@ pub mod worker;
 
 pub use state::Config;
 
+use sqlx::postgres::PgListener;
 use state::AppState;
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 use tokio::sync::{broadcast, watch, Notify, Semaphore};
 
-/// A server started by [`start`].
+/// A server started by [`start`], or a worker process by [`start_worker`].
 pub struct Server {
-    pub addr: SocketAddr,
+    /// Where the API listens; `None` for a worker process.
+    pub addr: Option<SocketAddr>,
     stop: watch::Sender<bool>,
     task: tokio::task::JoinHandle<anyhow::Result<()>>,
 }
@@ -63,28 +65,76 @@ pub async fn start(config: Config) -> anyhow::Result<Server> {
             config.addr
         );
     }
-    if let Some(dir) = config.db.parent().filter(|d| !d.as_os_str().is_empty()) {
+    if config.workers == 0 && config.db.has_one_owner() {
+        anyhow::bail!(
+            "--workers 0 needs a database that `fauna worker` processes can share: a postgres:// URL, not the SQLite file {}",
+            config.db
+        );
+    }
+    let (state, stop, changes) = open(config).await?;
+    let listener = tokio::net::TcpListener::bind(state.config.addr)
+        .await
+        .with_context(|| format!("binding {}", state.config.addr))?;
+    let addr = listener.local_addr()?;
+    if state.config.tokens.is_none() {
+        tracing::warn!("no --token-file: no authentication, serving on loopback only");
+    }
+    let task = tokio::spawn(serve(state, changes, Some(listener)));
+    Ok(Server {
+        addr: Some(addr),
+        stop,
+        task,
+    })
+}
+
+/// `fauna worker`: `config.workers` workers and the reaper on a shared
+/// (PostgreSQL) database, serving no HTTP.
+pub async fn start_worker(config: Config) -> anyhow::Result<Server> {
+    if config.db.has_one_owner() {
+        anyhow::bail!(
+            "fauna worker needs a database that several processes share: a postgres:// URL, not the SQLite file {} (`fauna serve` runs its own workers)",
+            config.db
+        );
+    }
+    let (state, stop, changes) = open(config).await?;
+    let task = tokio::spawn(serve(state, changes, None));
+    Ok(Server {
+        addr: None,
+        stop,
+        task,
+    })
+}
+
+/// The shared state of a new process on `config`'s database and data
+/// directory, after recovering the jobs a dead process left running, and
+/// on PostgreSQL the database's job notifications ([`db::Db::listen`]).
+async fn open(mut config: Config) -> anyhow::Result<Opened> {
+    use anyhow::Context;
+    if let Some(dir) = config.db.local_dir() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let db = db::Db::open(&config.db, 8)
         .await
-        .with_context(|| format!("opening the database {}", config.db.display()))?;
-    let mut config = config;
-    config.mesher.scratch = Some(config.data_dir.join("tmp"));
-    let store = store::Store::open(&config.data_dir, config.mesher.clone())
+        .with_context(|| format!("opening the database {}", config.db))?;
+    let shared = !config.db.has_one_owner();
+    let store = store::Store::open(&config.data_dir, config.mesher.clone(), shared)
         .with_context(|| format!("opening the data directory {}", config.data_dir.display()))?;
-    // One server owns its database: whatever was running belonged to a process that died.
-    for (id, status) in db::jobs::reap(&db, true).await? {
+    config.mesher.scratch = Some(store.tmp());
+    // A server that owns its database (SQLite) requeues whatever was running:
+    // it belonged to a process that died. On a shared one (PostgreSQL) other
+    // processes run jobs, and only expired leases are requeued.
+    for (id, status) in db::jobs::reap(&db, config.db.has_one_owner()).await? {
         tracing::warn!(
             job = id,
             status = status.name(),
             "recovered a job left running by a dead process"
         );
     }
-    let listener = tokio::net::TcpListener::bind(config.addr)
+    let changes = db
+        .listen()
         .await
-        .with_context(|| format!("binding {}", config.addr))?;
-    let addr = listener.local_addr()?;
+        .context("listening for the database's notifications")?;
+    let fit_pool = pool::fit_pool(config.fit_threads).context("starting the fit threads")?;
     let (stop, shutdown) = watch::channel(false);
     let prepares = Arc::new(Semaphore::new(config.max_concurrent_prepares));
     let preview_threads = config.preview_threads.max(1);
@@ -96,39 +146,67 @@ pub async fn start(config: Config) -> anyhow::Result<Server> {
         events: broadcast::channel(1024).0,
         queue: Notify::new(),
         running: Mutex::new(HashMap::new()),
-        fit_pool: pool::fit_pool().context("starting the fit threads")?,
+        fit_pool,
         shutdown,
         prepares,
         preview_pool: pool::preview_pool(preview_threads)
             .context("starting the preview threads")?,
         previews: Arc::new(Semaphore::new(preview_threads)),
     });
-    if state.config.tokens.is_none() {
-        tracing::warn!("no --token-file: no authentication, serving on loopback only");
-    }
-    let task = tokio::spawn(serve(state, listener));
-    Ok(Server { addr, stop, task })
+    Ok((state, stop, changes))
 }
 
-async fn serve(state: Arc<AppState>, listener: tokio::net::TcpListener) -> anyhow::Result<()> {
-    let workers: Vec<_> = (0..state.config.workers.max(1))
+type Opened = (Arc<AppState>, watch::Sender<bool>, Option<PgListener>);
+
+/// Runs the workers, the reaper, the relay of the database's notifications
+/// and (given a listener) the API until shutdown.
+async fn serve(
+    state: Arc<AppState>,
+    changes: Option<PgListener>,
+    listener: Option<tokio::net::TcpListener>,
+) -> anyhow::Result<()> {
+    let relay = changes.map(|changes| tokio::spawn(worker::relay(state.clone(), changes)));
+    let workers: Vec<_> = (0..state.config.workers)
         .map(|i| tokio::spawn(worker::run(state.clone(), i)))
         .collect();
     let reaper = tokio::spawn(worker::reaper(state.clone()));
     let mut stop = state.shutdown.clone();
-    let app = api::router(state.clone());
-    axum::serve(malformed::JsonParseErrors(listener), app)
-        .with_graceful_shutdown(async move {
-            let _ = stop.wait_for(|s| *s).await;
-        })
-        .await?;
+    let stopped = async move {
+        let _ = stop.wait_for(|s| *s).await;
+    };
+    match listener {
+        Some(listener) => {
+            let app = api::router(state.clone());
+            axum::serve(malformed::JsonParseErrors(listener), app)
+                .with_graceful_shutdown(stopped)
+                .await?;
+        }
+        None => stopped.await,
+    }
     for w in workers {
         let _ = w.await;
     }
     reaper.abort();
+    // The relay holds one of the pool's connections until it ends, and
+    // closing the pool waits for every connection.
+    if let Some(relay) = relay {
+        let _ = relay.await;
+    }
     state.db.close().await;
     tracing::info!("stopped");
     Ok(())
+}
+
+/// This process among those sharing a database: `<host>-pid-<pid>`.
+pub fn process_name() -> String {
+    format!("{}-pid-{}", host_name(), std::process::id())
+}
+
+/// This machine's name (`?` when unknown).
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|name| name.trim().to_string())
+        .unwrap_or_else(|_| "?".into())
 }
 
 /// The most heap arenas of glibc's allocator in a server process.

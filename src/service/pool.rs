@@ -7,11 +7,12 @@
 /// The nice value of a fit thread (Linux: 19 is the lowest priority).
 pub const FIT_NICENESS: i32 = 19;
 
-/// A pool of one thread per core (or `RAYON_NUM_THREADS`) at
+/// A pool of `threads` (`None`: one per core, or `RAYON_NUM_THREADS`) at
 /// [`FIT_NICENESS`]. Whatever a closure passed to
 /// [`rayon::ThreadPool::install`] runs in parallel runs on these threads too.
-pub fn fit_pool() -> Result<rayon::ThreadPool, rayon::ThreadPoolBuildError> {
+pub fn fit_pool(threads: Option<usize>) -> Result<rayon::ThreadPool, rayon::ThreadPoolBuildError> {
     rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.unwrap_or(0))
         .thread_name(|i| format!("fauna-fit-{i}"))
         .start_handler(|_| lower_this_threads_priority())
         .build()
@@ -54,7 +55,8 @@ mod tests {
     #[test]
     fn fit_threads_run_at_the_lowest_priority_and_the_caller_does_not() {
         let before = niceness();
-        let pool = fit_pool().unwrap();
+        let pool = fit_pool(Some(3)).unwrap();
+        assert_eq!(pool.current_num_threads(), 3);
         let inside: Vec<i32> = pool.broadcast(|_| niceness());
         assert_eq!(inside, vec![FIT_NICENESS; pool.current_num_threads()]);
         assert_eq!(pool.install(niceness), FIT_NICENESS);

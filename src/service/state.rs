@@ -11,13 +11,17 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::{broadcast, watch, Notify, Semaphore};
 
-/// How `fauna serve` runs.
+/// How `fauna serve` (or `fauna worker`) runs.
 #[derive(Debug, Clone)]
 pub struct Config {
     pub addr: SocketAddr,
-    pub db: PathBuf,
+    /// A SQLite file or a PostgreSQL URL.
+    pub db: db::Location,
     pub data_dir: PathBuf,
+    /// Fits running at once in this process.
     pub workers: usize,
+    /// Threads of the fit pool ([`super::pool::fit_pool`]); `None`: one per core.
+    pub fit_threads: Option<usize>,
     pub tokens: Option<auth::Tokens>,
     /// Allowed browser origins (`*` for any); none: no CORS headers.
     pub cors_origins: Vec<String>,
@@ -31,7 +35,7 @@ pub struct Config {
     pub reap_interval: Duration,
     pub max_attempts: i64,
     /// The tet mesher's child process: its executable and limits (the
-    /// scratch directory is the data directory's `tmp/`).
+    /// scratch directory is the store's [`super::store::Store::tmp`]).
     pub mesher: ChildLimits,
     /// Uploads prepared at once; beyond, 503 `busy` with Retry-After.
     pub max_concurrent_prepares: usize,
@@ -40,12 +44,13 @@ pub struct Config {
 }
 
 impl Config {
-    pub fn new(addr: SocketAddr, db: PathBuf, data_dir: PathBuf) -> Config {
+    pub fn new(addr: SocketAddr, db: impl Into<db::Location>, data_dir: PathBuf) -> Config {
         Config {
             addr,
-            db,
+            db: db.into(),
             data_dir,
             workers: 1,
+            fit_threads: None,
             tokens: None,
             cors_origins: Vec::new(),
             max_upload_bytes: 64 << 20,

@@ -67,6 +67,8 @@ type BoundsCache = HashMap<(i64, i64), Arc<Vec<f64>>>;
 
 pub struct Store {
     root: PathBuf,
+    /// `tmp/`, or this process's folder in it when the directory is shared.
+    tmp: PathBuf,
     prepared: Mutex<PreparedCache>,
     preview_bounds: Mutex<BoundsCache>,
     /// How a stored template is prepared again after a restart.
@@ -83,13 +85,21 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 impl Store {
     /// Opens the data directory at `root`, creating its folders, and
     /// removes what a previous process left in `tmp/` (staged uploads and
-    /// the tet mesher's scratch: nothing there outlives its request).
-    pub fn open(root: &Path, mesher: ChildLimits) -> std::io::Result<Store> {
+    /// the tet mesher's scratch: nothing there outlives its request). When
+    /// other processes `share` the directory (on PostgreSQL), this one
+    /// stages in `tmp/<process>/` ([`super::process_name`]) and removes only
+    /// what dead processes of this host left.
+    pub fn open(root: &Path, mut mesher: ChildLimits, shared: bool) -> std::io::Result<Store> {
         for dir in ["templates", "jobs", "priors", "tmp"] {
             std::fs::create_dir_all(root.join(dir))?;
         }
+        let me = super::process_name();
         for entry in std::fs::read_dir(root.join("tmp"))? {
             let path = entry?.path();
+            let name = path.file_name().unwrap_or_default().to_string_lossy();
+            if shared && name != me && !left_by_a_dead_process(&name) {
+                continue;
+            }
             let removed = if path.is_dir() {
                 std::fs::remove_dir_all(&path)
             } else {
@@ -99,8 +109,16 @@ impl Store {
                 tracing::warn!(path = %path.display(), error = %e, "cannot remove a staging leftover");
             }
         }
+        let tmp = if shared {
+            root.join("tmp").join(me)
+        } else {
+            root.join("tmp")
+        };
+        std::fs::create_dir_all(&tmp)?;
+        mesher.scratch = Some(tmp.clone());
         Ok(Store {
             root: root.to_owned(),
+            tmp,
             prepared: Mutex::new(HashMap::new()),
             preview_bounds: Mutex::new(HashMap::new()),
             mesher,
@@ -109,7 +127,7 @@ impl Store {
 
     /// Where staging directories and the mesher's scratch go.
     pub fn tmp(&self) -> PathBuf {
-        self.root.join("tmp")
+        self.tmp.clone()
     }
 
     /// An absolute path of a path relative to the data directory.
@@ -359,6 +377,15 @@ impl Store {
 }
 
 /// Makes a rename durable (best effort).
+/// Whether `name` is the staging folder of a process of this host that has
+/// ended (`<host>-pid-<pid>`, [`super::process_name`], with no such pid).
+fn left_by_a_dead_process(name: &str) -> bool {
+    let host = super::host_name();
+    name.strip_prefix(&format!("{host}-pid-"))
+        .and_then(|pid| pid.parse::<u32>().ok())
+        .is_some_and(|pid| !Path::new(&format!("/proc/{pid}")).exists())
+}
+
 fn sync_dir(dir: &Path) {
     if let Ok(d) = std::fs::File::open(dir) {
         let _ = d.sync_all();

@@ -19,7 +19,7 @@ use tokio::sync::mpsc;
 
 /// Claims and runs jobs until the server shuts down.
 pub async fn run(state: Arc<AppState>, index: usize) {
-    let owner = format!("pid-{}-worker-{index}", std::process::id());
+    let owner = format!("{}-worker-{index}", super::process_name());
     let lease_ms = state.config.lease.as_millis() as i64;
     let mut shutdown = state.shutdown.clone();
     loop {
@@ -40,6 +40,35 @@ pub async fn run(state: Arc<AppState>, index: usize) {
             _ = notified => {}
             _ = tokio::time::sleep(Duration::from_secs(1)) => {}
             _ = shutdown.changed() => {}
+        }
+    }
+}
+
+/// Relays the database's job notifications ([`super::db::Db::listen`]) from
+/// every process sharing it, until the server shuts down: the job's event
+/// streams wake, and so does an idle worker, which claims the job if it was
+/// queued. A lost connection is reopened by the listener; what was missed
+/// meanwhile is found by the workers' and streams' one-second polls.
+pub async fn relay(state: Arc<AppState>, mut changes: sqlx::postgres::PgListener) {
+    let mut shutdown = state.shutdown.clone();
+    loop {
+        let note = tokio::select! {
+            note = changes.try_recv() => note,
+            _ = shutdown.wait_for(|stop| *stop) => return,
+        };
+        match note {
+            Ok(Some(note)) => {
+                if let Ok(id) = note.payload().parse() {
+                    state.job_changed(id);
+                    state.queue.notify_one();
+                }
+            }
+            Ok(None) => tracing::warn!("the database's notifications were interrupted"),
+            Err(sqlx::Error::PoolClosed) => return,
+            Err(e) => {
+                tracing::error!("listening for the database's notifications: {e}");
+                tokio::time::sleep(Duration::from_secs(1)).await;
+            }
         }
     }
 }

@@ -25,10 +25,9 @@ pub fn fauna(args: &[&str]) -> Output {
         .expect("fauna runs")
 }
 
-/// Starts `fauna` with `args`, a `serve` command line, and returns the child
-/// and the base URL (`http://127.0.0.1:PORT`) its first line announces, or
-/// that line when it is not the announcement.
-pub fn spawn_server<S: AsRef<OsStr>>(args: &[S], stderr: Stdio) -> (Child, Result<String, String>) {
+/// Starts `fauna` with `args` and returns the child and the first line it
+/// prints (trimmed), read before this returns.
+pub fn spawn_fauna<S: AsRef<OsStr>>(args: &[S], stderr: Stdio) -> (Child, String) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_fauna"))
         .args(args)
         .stdout(Stdio::piped())
@@ -39,7 +38,15 @@ pub fn spawn_server<S: AsRef<OsStr>>(args: &[S], stderr: Stdio) -> (Child, Resul
     BufReader::new(child.stdout.take().expect("piped stdout"))
         .read_line(&mut line)
         .expect("reading fauna's stdout");
-    let base = match line.trim().strip_prefix("fauna serve: listening on ") {
+    (child, line.trim().to_string())
+}
+
+/// Starts `fauna` with `args`, a `serve` command line, and returns the child
+/// and the base URL (`http://127.0.0.1:PORT`) its first line announces, or
+/// that line when it is not the announcement.
+pub fn spawn_server<S: AsRef<OsStr>>(args: &[S], stderr: Stdio) -> (Child, Result<String, String>) {
+    let (child, line) = spawn_fauna(args, stderr);
+    let base = match line.strip_prefix("fauna serve: listening on ") {
         Some(base) => Ok(base.to_string()),
         None => Err(line),
     };

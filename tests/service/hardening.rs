@@ -3,8 +3,8 @@
 //! core with uploads, break writes for good with a full disk, or leave
 //! files behind.
 
-use crate::common::{cube, octahedron, tetrahedron};
-use crate::harness::*;
+use super::common::{cube, octahedron, tetrahedron};
+use super::harness::*;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -32,9 +32,20 @@ async fn upload(
     .await
 }
 
-/// What is left in the data directory's `tmp/`.
+/// Where the test server (this process) stages under the data directory:
+/// `tmp/`, or on PostgreSQL, whose processes may share it, its own folder
+/// in `tmp/`.
+fn staging(data: &Path) -> PathBuf {
+    if postgres() {
+        data.join("tmp").join(fauna::service::process_name())
+    } else {
+        data.join("tmp")
+    }
+}
+
+/// What is left where the server stages.
 fn leftovers(data: &Path) -> Vec<PathBuf> {
-    std::fs::read_dir(data.join("tmp"))
+    std::fs::read_dir(staging(data))
         .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).collect())
         .unwrap_or_default()
 }
@@ -64,16 +75,40 @@ async fn settles(data: &Path) -> bool {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn small_solids_prepare_and_leftovers_are_swept_at_start() {
-    let mut server = TestServer::start(|config| {
-        // what a crashed process left in tmp/
-        let tmp = config.data_dir.join("tmp");
+    // On PostgreSQL other processes may share the data directory: what a
+    // process of another host keeps in tmp/ stays.
+    let other_host = "another-host-pid-1";
+    let Some(mut server) = TestServer::start(|config| {
+        // what a crashed process left in tmp/ (on PostgreSQL, in the folder
+        // of a process of this host that no longer runs: pids stay below
+        // 2^22)
+        let mut tmp = config.data_dir.join("tmp");
+        if postgres() {
+            let host = fauna::service::process_name();
+            let host = host.rsplit_once("-pid-").unwrap().0;
+            tmp = tmp.join(format!("{host}-pid-{}", 1 << 23));
+            std::fs::create_dir_all(config.data_dir.join("tmp").join(other_host)).unwrap();
+        }
         std::fs::create_dir_all(tmp.join("template-crashed/photos")).unwrap();
         std::fs::write(tmp.join("template-crashed/mesh.obj"), b"v 0 0 0\n").unwrap();
         std::fs::create_dir_all(tmp.join("tets-crashed")).unwrap();
     })
-    .await;
+    .await
+    else {
+        return;
+    };
     let data = server.dir.path().join("data");
     assert!(leftovers(&data).is_empty(), "{:?}", leftovers(&data));
+    if postgres() {
+        let mut kept: Vec<String> = std::fs::read_dir(data.join("tmp"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        kept.sort();
+        let mut expected = vec![other_host.to_string(), fauna::service::process_name()];
+        expected.sort();
+        assert_eq!(kept, expected);
+    }
     let api = server.api.clone();
     // each of these aborted TetGen (and the server with it) before
     for (name, obj, target) in [
@@ -103,15 +138,18 @@ async fn small_solids_prepare_and_leftovers_are_swept_at_start() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_prepare_over_its_time_limit_is_stopped_and_leaves_nothing() {
-    let mut server = TestServer::start(|config| {
+    let Some(mut server) = TestServer::start(|config| {
         config.mesher.wall = Some(Duration::from_secs(1));
     })
-    .await;
+    .await
+    else {
+        return;
+    };
     let data = server.dir.path().join("data");
     let api = server.api.clone();
     let started = Instant::now();
     let r = upload(&api, synth().1.clone(), "slow", SLOW_TETS).await;
-    assert_eq!(crate::code(&r), (503, "mesh_limit".into()));
+    assert_eq!(super::code(&r), (503, "mesh_limit".into()));
     assert!(r.json()["error"]["message"]
         .as_str()
         .unwrap()
@@ -126,14 +164,17 @@ async fn a_prepare_over_its_time_limit_is_stopped_and_leaves_nothing() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_prepare_over_its_memory_limit_is_an_error_not_a_crash() {
-    let mut server = TestServer::start(|config| {
+    let Some(mut server) = TestServer::start(|config| {
         config.mesher.memory_bytes = Some(64 << 20);
     })
-    .await;
+    .await
+    else {
+        return;
+    };
     let data = server.dir.path().join("data");
     let api = server.api.clone();
     let r = upload(&api, synth().1.clone(), "big", SLOW_TETS).await;
-    assert_eq!(crate::code(&r), (503, "mesh_limit".into()));
+    assert_eq!(super::code(&r), (503, "mesh_limit".into()));
     assert!(settles(&data).await, "{:?}", leftovers(&data));
     assert_eq!(upload(&api, obj(&cube()), "after", 50).await.status, 201);
     server.stop().await;
@@ -141,11 +182,14 @@ async fn a_prepare_over_its_memory_limit_is_an_error_not_a_crash() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_timed_out_upload_kills_its_mesher_and_uploads_beyond_the_limit_are_busy() {
-    let mut server = TestServer::start(|config| {
+    let Some(mut server) = TestServer::start(|config| {
         config.request_timeout = Duration::from_secs(2);
         config.max_concurrent_prepares = 1;
     })
-    .await;
+    .await
+    else {
+        return;
+    };
     let data = server.dir.path().join("data");
     let api = server.api.clone();
     let slow = {
@@ -158,10 +202,10 @@ async fn a_timed_out_upload_kills_its_mesher_and_uploads_beyond_the_limit_are_bu
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let r = upload(&api, obj(&cube()), "second", 50).await;
-    assert_eq!(crate::code(&r), (503, "busy".into()));
+    assert_eq!(super::code(&r), (503, "busy".into()));
     assert_eq!(r.header("retry-after"), Some("5"));
     let r = slow.await.unwrap();
-    assert_eq!(crate::code(&r), (503, "timeout".into()));
+    assert_eq!(super::code(&r), (503, "timeout".into()));
     // the request's end stopped its work: no mesher, no staging files
     assert!(settles(&data).await, "{:?}", leftovers(&data));
     assert_eq!(upload(&api, obj(&cube()), "third", 50).await.status, 201);
@@ -202,17 +246,24 @@ fn fill(dir: &Path) -> PathBuf {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_full_disk_fails_writes_cleanly_and_they_succeed_once_space_is_back() {
+    if postgres() {
+        eprintln!("skipped: a full disk under SQLite's file (PostgreSQL's is the server's)");
+        return;
+    }
     let mount = tempfile::tempdir().unwrap();
     let Some(_disk) = small_disk(mount.path(), 48) else {
         eprintln!("skipped: cannot mount a tmpfs here (needs root)");
         return;
     };
     let root = mount.path().to_owned();
-    let mut server = TestServer::start(|config| {
-        config.db = root.join("fauna.db");
+    let Some(mut server) = TestServer::start(|config| {
+        config.db = root.join("fauna.db").into();
         config.data_dir = root.join("data");
     })
-    .await;
+    .await
+    else {
+        return;
+    };
     let api = server.api.clone();
     let tid = api.upload_template("quad", TARGET_TETS).await["id"]
         .as_i64()

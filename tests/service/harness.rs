@@ -1,14 +1,19 @@
-//! A real server on an ephemeral loopback port with a real SQLite file in a
-//! temporary directory, and a client whose every JSON answer is checked
-//! against `openapi.yaml` (the route, the status and the body's schema).
+//! A real server on an ephemeral loopback port with a real database (a
+//! SQLite file in a temporary directory, or a fresh database on the
+//! PostgreSQL server of `FAUNA_TEST_POSTGRES` when this binary is
+//! `service_postgres`: [`postgres`]), and a client whose every JSON answer
+//! is checked against `openapi.yaml` (the route, the status and the body's
+//! schema).
 
 use fauna::mesh::io::obj_string;
 use fauna::service::client::{Client, Reply};
+use fauna::service::db::{Conn, Db, Location};
 use fauna::service::{self, Config, Server};
 use fauna::synth::{generate, SynthDataset, SynthParams};
 use serde_json::{json, Value};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
@@ -39,18 +44,57 @@ pub fn annotations(images: &[usize]) -> Value {
     serde_json::to_value(&a).unwrap()
 }
 
+/// Whether this binary runs the suite on PostgreSQL (`service_postgres`,
+/// tests/service_postgres.rs) rather than SQLite (`service`).
+pub fn postgres() -> bool {
+    env!("CARGO_CRATE_NAME") == "service_postgres"
+}
+
+/// The `--db` of a new test: a SQLite file in `dir`, or a fresh database on
+/// the PostgreSQL server of `FAUNA_TEST_POSTGRES` (the URL of a database to
+/// connect to, e.g. `postgres://postgres@127.0.0.1:5432/postgres`; `.ci/run`
+/// starts one). `None` (the test skips, saying so) on PostgreSQL without
+/// that variable, unless `FAUNA_REQUIRE_POSTGRES=1`: then it fails.
+pub async fn fresh_db(dir: &Path) -> Option<String> {
+    if !postgres() {
+        return Some(dir.join("fauna.db").display().to_string());
+    }
+    let Ok(server) = std::env::var("FAUNA_TEST_POSTGRES") else {
+        assert!(
+            std::env::var("FAUNA_REQUIRE_POSTGRES").as_deref() != Ok("1"),
+            "FAUNA_REQUIRE_POSTGRES=1 but FAUNA_TEST_POSTGRES (a server's URL) is not set"
+        );
+        eprintln!("skipped: FAUNA_TEST_POSTGRES (a PostgreSQL server's URL) is not set");
+        return None;
+    };
+    static NEXT: AtomicUsize = AtomicUsize::new(0);
+    let name = format!(
+        "fauna_test_{}_{}",
+        std::process::id(),
+        NEXT.fetch_add(1, Ordering::Relaxed)
+    );
+    let url = fauna::service::db::create_postgres_database(&server, &name)
+        .await
+        .unwrap_or_else(|e| panic!("FAUNA_TEST_POSTGRES={server}: {e}"));
+    Some(url)
+}
+
 pub struct TestServer {
     pub dir: tempfile::TempDir,
+    /// The server's `--db`.
+    pub db: String,
     pub server: Option<Server>,
     pub api: Api,
 }
 
 impl TestServer {
-    pub async fn start(edit: impl FnOnce(&mut Config)) -> TestServer {
+    /// A server on a fresh database ([`fresh_db`]; `None`: skipped).
+    pub async fn start(edit: impl FnOnce(&mut Config)) -> Option<TestServer> {
         let dir = tempfile::tempdir().unwrap();
+        let db = fresh_db(dir.path()).await?;
         let mut config = Config::new(
             "127.0.0.1:0".parse().unwrap(),
-            dir.path().join("fauna.db"),
+            Location::parse(&db),
             dir.path().join("data"),
         );
         config.lease = Duration::from_secs(3);
@@ -59,16 +103,23 @@ impl TestServer {
         config.mesher.exe = PathBuf::from(env!("CARGO_BIN_EXE_fauna"));
         edit(&mut config);
         let server = service::start(config).await.unwrap();
-        let api = Api::new(&format!("http://{}", server.addr));
-        TestServer {
+        let api = Api::new(&format!("http://{}", server.addr.unwrap()));
+        Some(TestServer {
             dir,
+            db,
             server: Some(server),
             api,
-        }
+        })
     }
 
-    pub fn db_path(&self) -> PathBuf {
-        self.dir.path().join("fauna.db")
+    /// Where the (running) server listens.
+    pub fn addr(&self) -> std::net::SocketAddr {
+        self.server.as_ref().unwrap().addr.unwrap()
+    }
+
+    /// The server's database, opened again (e.g. after it stopped).
+    pub async fn open_db(&self) -> Db {
+        Db::open(&Location::parse(&self.db), 1).await.unwrap()
     }
 
     pub async fn stop(&mut self) {
@@ -383,18 +434,9 @@ pub fn long_job(template: i64, set: i64, max_iter: u64) -> Value {
     })
 }
 
-/// Row counts of every table and the jobs' states, read from the SQLite file.
-pub async fn db_snapshot(db: &Path) -> Vec<String> {
-    use sqlx::Row;
-    let pool = sqlx::sqlite::SqlitePoolOptions::new()
-        .max_connections(1)
-        .connect_with(
-            sqlx::sqlite::SqliteConnectOptions::new()
-                .filename(db)
-                .read_only(true),
-        )
-        .await
-        .unwrap();
+/// Row counts of every table and the jobs' states, read from the database.
+pub async fn db_snapshot(server: &TestServer) -> Vec<String> {
+    let db = server.open_db().await;
     let mut out = Vec::new();
     for table in [
         "templates",
@@ -405,29 +447,27 @@ pub async fn db_snapshot(db: &Path) -> Vec<String> {
         "results",
         "priors",
     ] {
-        let n: i64 = sqlx::query_scalar(&format!("SELECT COUNT(*) FROM {table}"))
-            .fetch_one(&pool)
-            .await
-            .unwrap();
+        let sql = format!("SELECT COUNT(*) FROM {table}");
+        let n: i64 = match db.reader() {
+            Conn::Sqlite(pool) => sqlx::query_scalar(&sql).fetch_one(pool).await,
+            Conn::Postgres(pool) => sqlx::query_scalar(&sql).fetch_one(pool).await,
+        }
+        .unwrap();
         out.push(format!("{table}: {n}"));
     }
-    for row in sqlx::query(
-        "SELECT id, status, attempt, updated_at, cancel_requested FROM jobs ORDER BY id",
-    )
-    .fetch_all(&pool)
-    .await
-    .unwrap()
-    {
+    let sql = "SELECT id, status, attempt, updated_at, cancel_requested FROM jobs ORDER BY id";
+    let jobs: Vec<(i64, String, i64, i64, bool)> = match db.reader() {
+        Conn::Sqlite(pool) => sqlx::query_as(sql).fetch_all(pool).await,
+        Conn::Postgres(pool) => sqlx::query_as(sql).fetch_all(pool).await,
+    }
+    .unwrap();
+    for (id, status, attempt, updated_at, cancel) in jobs {
         out.push(format!(
-            "job {} {} {} {} {}",
-            row.get::<i64, _>(0),
-            row.get::<String, _>(1),
-            row.get::<i64, _>(2),
-            row.get::<i64, _>(3),
-            row.get::<i64, _>(4)
+            "job {id} {status} {attempt} {updated_at} {}",
+            i64::from(cancel)
         ));
     }
-    pool.close().await;
+    db.close().await;
     out
 }
 

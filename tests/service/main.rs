@@ -1,13 +1,14 @@
 //! `fauna serve` end to end: real servers on ephemeral loopback ports, real
-//! SQLite files in temporary directories, small templates (300 tets);
-//! bounded fits with the default solver (admm).
+//! databases (SQLite files in temporary directories; PostgreSQL in
+//! tests/service_postgres.rs, which runs this suite again), small templates
+//! (300 tets); bounded fits with the default solver (admm).
 
 #![cfg(all(feature = "service", feature = "tetgen"))]
 
 #[path = "../common/mod.rs"]
-mod common;
+pub(crate) mod common;
 mod hardening;
-mod harness;
+pub(crate) mod harness;
 mod preview;
 mod schemathesis;
 
@@ -132,7 +133,9 @@ fn openapi_and_the_web_form_state_the_librarys_limits() {
 /// The whole flow: upload → annotate → fit → follow SSE → every result → prior → fit with it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn whole_flow_from_upload_to_a_fit_with_a_stored_prior() {
-    let mut server = TestServer::start(|_| {}).await;
+    let Some(mut server) = TestServer::start(|_| {}).await else {
+        return;
+    };
     let api = server.api.clone();
     // Multipart upload.
     let boundary = "fauna-test-boundary";
@@ -361,7 +364,9 @@ async fn whole_flow_from_upload_to_a_fit_with_a_stored_prior() {
 /// progress.jsonl and report.json aside).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn results_are_byte_identical_to_fauna_fit() {
-    let mut server = TestServer::start(|_| {}).await;
+    let Some(mut server) = TestServer::start(|_| {}).await else {
+        return;
+    };
     let api = server.api.clone();
     let tid = api.upload_template("quad", TARGET_TETS).await["id"]
         .as_i64()
@@ -416,7 +421,9 @@ async fn results_are_byte_identical_to_fauna_fit() {
 /// the progress records; with `params.robust: false` every click counts.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_wrong_click_is_flagged_in_clicks_json() {
-    let mut server = TestServer::start(|_| {}).await;
+    let Some(mut server) = TestServer::start(|_| {}).await else {
+        return;
+    };
     let api = server.api.clone();
     let tid = api.upload_template("quad", TARGET_TETS).await["id"]
         .as_i64()
@@ -510,7 +517,9 @@ async fn a_wrong_click_is_flagged_in_clicks_json() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_killed_server_requeues_its_running_job_after_restart() {
     let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("fauna.db").display().to_string();
+    let Some(db) = fresh_db(dir.path()).await else {
+        return;
+    };
     let data = dir.path().join("data").display().to_string();
     let spawn = || {
         let (child, base) = spawn_server(
@@ -518,11 +527,13 @@ async fn a_killed_server_requeues_its_running_job_after_restart() {
                 "serve",
                 "--addr",
                 "127.0.0.1:0",
-                // The restart recovers the job at once (the old process is
-                // dead); a long lease keeps a loaded machine's late
-                // heartbeat from requeueing it a second time.
+                // On SQLite the restart recovers the job at once (the old
+                // process is dead), and a long lease keeps a loaded
+                // machine's late heartbeat from requeueing it a second
+                // time. On PostgreSQL other processes may hold leases: the
+                // job is requeued when its lease expires.
                 "--lease-secs",
-                "30",
+                if postgres() { "8" } else { "30" },
                 "--db",
                 &db,
                 "--data-dir",
@@ -610,7 +621,9 @@ async fn a_killed_server_requeues_its_running_job_after_restart() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn queued_and_running_jobs_can_be_cancelled() {
-    let mut server = TestServer::start(|_| {}).await;
+    let Some(mut server) = TestServer::start(|_| {}).await else {
+        return;
+    };
     let api = server.api.clone();
     let tid = api.upload_template("quad", TARGET_TETS).await["id"]
         .as_i64()
@@ -682,7 +695,9 @@ async fn queued_and_running_jobs_can_be_cancelled() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn fifty_concurrent_submissions_get_consistent_ids_and_states() {
-    let mut server = TestServer::start(|c| c.workers = 2).await;
+    let Some(mut server) = TestServer::start(|c| c.workers = 2).await else {
+        return;
+    };
     let api = server.api.clone();
     let tid = api.upload_template("quad", TARGET_TETS).await["id"]
         .as_i64()
@@ -828,12 +843,15 @@ async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
     let read = "read-token-0123456789";
     let tokens =
         fauna::service::auth::Tokens::parse(&format!("write {write}\nread {read}\n")).unwrap();
-    let mut server = TestServer::start(|c| {
+    let Some(mut server) = TestServer::start(|c| {
         c.tokens = Some(tokens);
         c.max_upload_bytes = 2 << 20;
         c.max_json_bytes = 256 << 10;
     })
-    .await;
+    .await
+    else {
+        return;
+    };
     let anon = server.api.clone();
     let api = anon.with_token(write);
     let reader = anon.with_token(read);
@@ -850,7 +868,7 @@ async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
         api.wait_for(done, &["succeeded", "failed"]).await["status"],
         "succeeded"
     );
-    let snapshot = db_snapshot(&server.db_path()).await;
+    let snapshot = db_snapshot(&server).await;
 
     let obj = |text: &str| text.as_bytes().to_vec();
     let upload = |api: &Api, ct: &'static str, body: Vec<u8>| {
@@ -1191,7 +1209,7 @@ async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
         (400, "invalid_header"),
     );
     // Requests hyper answers itself, before any route (were empty bodies).
-    let addr = server.server.as_ref().unwrap().addr;
+    let addr = server.addr();
     let long = format!(
         "GET /v1/jobs?q={} HTTP/1.1\r\nhost: x\r\n\r\n",
         "x".repeat(100 << 10)
@@ -1223,7 +1241,7 @@ async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
         );
     }
     // None of the refused requests above wrote anything.
-    assert_eq!(db_snapshot(&server.db_path()).await, snapshot);
+    assert_eq!(db_snapshot(&server).await, snapshot);
     {
         // ---- a prior may not be used on another template ----
         let proposed = api
@@ -1251,7 +1269,7 @@ async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
             .as_i64()
             .unwrap();
         let other_set = api.annotate(other, &[0]).await;
-        let snapshot = db_snapshot(&server.db_path()).await;
+        let snapshot = db_snapshot(&server).await;
         let r = api
             .post(
                 "/v1/jobs",
@@ -1267,7 +1285,7 @@ async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
             )
             .await;
         assert_eq!(code(&r), (422, "annotation_set_mismatch".to_string()));
-        assert_eq!(db_snapshot(&server.db_path()).await, snapshot);
+        assert_eq!(db_snapshot(&server).await, snapshot);
     }
     let wrong: Vec<_> = cases
         .iter()
@@ -1277,11 +1295,17 @@ async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
     server.stop().await;
 }
 
-/// Stale attempts, the reaper and max_attempts, on the queue's statements.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_stale_attempt_cannot_write_and_lost_jobs_fail_after_max_attempts() {
-    let dir = tempfile::tempdir().unwrap();
-    let db = db::Db::open(&dir.path().join("q.db"), 2).await.unwrap();
+/// A fresh database ([`fresh_db`]) with a template, an annotation set and
+/// `jobs` queued jobs of `max_attempts` attempts (their ids).
+async fn queue(
+    dir: &std::path::Path,
+    jobs: usize,
+    max_attempts: i64,
+) -> Option<(db::Db, Vec<i64>)> {
+    let location = fresh_db(dir).await?;
+    let db = db::Db::open(&db::Location::parse(&location), 2)
+        .await
+        .unwrap();
     let mut tx = db.write().await.unwrap();
     let template = db::templates::TemplateRow {
         id: 0,
@@ -1304,22 +1328,52 @@ async fn a_stale_attempt_cannot_write_and_lost_jobs_fail_after_max_attempts() {
     let set = db::annotation_sets::insert(&mut tx, tid, None, 1, 6, "{}")
         .await
         .unwrap();
-    let job = jobs::insert(
-        &mut tx,
-        &jobs::NewJob {
-            template_id: tid,
-            annotation_set_id: set,
-            image_ids: None,
-            mode: fauna::fit::Mode::Unbounded,
-            solver: fauna::solve::SolverKind::Sdp,
-            params: fauna::fit::FitParams::default(),
-            prior_id: None,
-            max_attempts: 2,
-        },
-    )
-    .await
-    .unwrap();
+    let job = jobs::NewJob {
+        template_id: tid,
+        annotation_set_id: set,
+        image_ids: None,
+        mode: fauna::fit::Mode::Unbounded,
+        solver: fauna::solve::SolverKind::Sdp,
+        params: fauna::fit::FitParams::default(),
+        prior_id: None,
+        max_attempts,
+    };
+    let mut ids = Vec::new();
+    for _ in 0..jobs {
+        ids.push(jobs::insert(&mut tx, &job).await.unwrap().id);
+    }
     tx.commit().await.unwrap();
+    Some((db, ids))
+}
+
+/// Claims at once (PostgreSQL's run them side by side) take different jobs.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_claims_take_different_jobs() {
+    let dir = tempfile::tempdir().unwrap();
+    let Some((db, ids)) = queue(dir.path(), 4, 1).await else {
+        return;
+    };
+    let claims = futures_util::future::join_all(
+        (0..6).map(|i| jobs::claim(&db, if i % 2 == 0 { "a" } else { "b" }, 60_000)),
+    )
+    .await;
+    let mut claimed: Vec<(i64, i64)> = claims
+        .into_iter()
+        .filter_map(|c| c.unwrap().map(|c| (c.job_id, c.attempt)))
+        .collect();
+    claimed.sort();
+    assert_eq!(claimed, ids.iter().map(|&id| (id, 1)).collect::<Vec<_>>());
+    db.close().await;
+}
+
+/// Stale attempts, the reaper and max_attempts, on the queue's statements.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stale_attempt_cannot_write_and_lost_jobs_fail_after_max_attempts() {
+    let dir = tempfile::tempdir().unwrap();
+    let Some((db, ids)) = queue(dir.path(), 1, 2).await else {
+        return;
+    };
+    let job_id = ids[0];
     // A lease that is already over: the worker "died".
     let first = jobs::claim(&db, "a", -1).await.unwrap().unwrap();
     assert_eq!(first.attempt, 1);
@@ -1329,7 +1383,7 @@ async fn a_stale_attempt_cannot_write_and_lost_jobs_fail_after_max_attempts() {
     );
     assert_eq!(
         jobs::reap(&db, false).await.unwrap(),
-        vec![(job.id, jobs::JobStatus::Queued)]
+        vec![(job_id, jobs::JobStatus::Queued)]
     );
     let second = jobs::claim(&db, "b", 60_000).await.unwrap().unwrap();
     assert_eq!(second.attempt, 2);
@@ -1349,15 +1403,15 @@ async fn a_stale_attempt_cannot_write_and_lost_jobs_fail_after_max_attempts() {
     assert!(jobs::record_progress(&db, second, 1, &record)
         .await
         .unwrap());
-    let row = jobs::get(&db, job.id).await.unwrap().unwrap();
+    let row = jobs::get(&db, job_id).await.unwrap().unwrap();
     assert_eq!((row.status, row.attempt), (jobs::JobStatus::Running, 2));
     assert_eq!(jobs::progress(&db, &row).await.unwrap(), vec![record]);
     // The second lease expired too: that was the last attempt.
     assert_eq!(
         jobs::reap(&db, false).await.unwrap(),
-        vec![(job.id, jobs::JobStatus::Failed)]
+        vec![(job_id, jobs::JobStatus::Failed)]
     );
-    let row = jobs::get(&db, job.id).await.unwrap().unwrap();
+    let row = jobs::get(&db, job_id).await.unwrap().unwrap();
     assert_eq!(row.status, jobs::JobStatus::Failed);
     assert!(row.error.unwrap().contains("attempt 2 of 2"));
     assert!(!jobs::finish(&db, second, &jobs::Outcome::Cancelled)
@@ -1370,7 +1424,9 @@ async fn a_stale_attempt_cannot_write_and_lost_jobs_fail_after_max_attempts() {
 /// to the queue; the next server runs it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn graceful_shutdown_releases_the_running_job() {
-    let mut server = TestServer::start(|_| {}).await;
+    let Some(mut server) = TestServer::start(|_| {}).await else {
+        return;
+    };
     let api = server.api.clone();
     let tid = api.upload_template("quad", TARGET_TETS).await["id"]
         .as_i64()
@@ -1381,7 +1437,7 @@ async fn graceful_shutdown_releases_the_running_job() {
         .unwrap();
     api.wait_for(id, &["running"]).await;
     server.stop().await;
-    let db = db::Db::open(&server.db_path(), 1).await.unwrap();
+    let db = server.open_db().await;
     let row = jobs::get(&db, id).await.unwrap().unwrap();
     assert_eq!((row.status, row.attempt), (jobs::JobStatus::Queued, 1));
     assert!(row.lease_owner.is_none());
@@ -1390,8 +1446,11 @@ async fn graceful_shutdown_releases_the_running_job() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn probes_cors_compression_and_the_spec_are_served() {
-    let mut server =
-        TestServer::start(|c| c.cors_origins = vec!["https://lab.example".into()]).await;
+    let Some(mut server) =
+        TestServer::start(|c| c.cors_origins = vec!["https://lab.example".into()]).await
+    else {
+        return;
+    };
     let api = server.api.clone();
     assert_eq!(api.get("/healthz").await.json()["status"], "ok");
     assert_eq!(api.get("/readyz").await.json()["status"], "ready");
@@ -1450,7 +1509,9 @@ async fn probes_cors_compression_and_the_spec_are_served() {
 /// The web UI: index.html at `/`, its modules and styles under `/ui/`.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_web_ui_is_served_with_its_content_types() {
-    let mut server = TestServer::start(|_| {}).await;
+    let Some(mut server) = TestServer::start(|_| {}).await else {
+        return;
+    };
     let api = server.api.clone();
     let index = api.get("/").await;
     assert_eq!(
@@ -1477,7 +1538,9 @@ async fn the_web_ui_is_served_with_its_content_types() {
 /// deleted with the template.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn photos_of_annotated_images_are_stored_and_served() {
-    let mut server = TestServer::start(|_| {}).await;
+    let Some(mut server) = TestServer::start(|_| {}).await else {
+        return;
+    };
     let api = server.api.clone();
     let tid = api.upload_template("photos", TARGET_TETS).await["id"]
         .as_i64()
@@ -1557,7 +1620,9 @@ async fn photos_of_annotated_images_are_stored_and_served() {
 /// A seed is a u64 (`seed=18446744073709551615` used to come back as -1).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_seed_above_two_to_the_63_round_trips() {
-    let mut server = TestServer::start(|_| {}).await;
+    let Some(mut server) = TestServer::start(|_| {}).await else {
+        return;
+    };
     let api = server.api.clone();
     let r = api
         .send(
@@ -1579,7 +1644,9 @@ async fn a_seed_above_two_to_the_63_round_trips() {
 /// `integer`), and names of 1 to 200 characters, not bytes.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn whole_numbers_are_integers_and_names_count_characters() {
-    let mut server = TestServer::start(|_| {}).await;
+    let Some(mut server) = TestServer::start(|_| {}).await else {
+        return;
+    };
     let api = server.api.clone();
     let tid = api.upload_template("t", TARGET_TETS).await["id"]
         .as_i64()
@@ -1633,7 +1700,9 @@ async fn whole_numbers_are_integers_and_names_count_characters() {
 /// refuse the same values with the same message.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_cli_and_the_api_refuse_the_same_parameters_alike() {
-    let mut server = TestServer::start(|_| {}).await;
+    let Some(mut server) = TestServer::start(|_| {}).await else {
+        return;
+    };
     let api = server.api.clone();
     let tid = api.upload_template("t", 300).await["id"].as_i64().unwrap();
     let set = api.annotate(tid, &[0, 1]).await;
@@ -1697,6 +1766,54 @@ fn serve_refuses_a_public_address_without_tokens() {
     assert_eq!(out.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("loopback"), "{stderr}");
+}
+
+#[test]
+fn serve_names_a_database_server_it_cannot_reach() {
+    let out = Command::new(env!("CARGO_BIN_EXE_fauna"))
+        .args(["serve", "--addr", "127.0.0.1:0", "--db"])
+        .arg("postgres://fauna:secret@127.0.0.1:1/fauna")
+        .arg("--data-dir")
+        .arg(std::env::temp_dir().join("fauna-never-data"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("opening the database postgres://fauna:***@127.0.0.1:1/fauna"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("secret"), "{stderr}");
+}
+
+/// A SQLite file belongs to one `fauna serve`: neither a worker process nor
+/// an API without workers can use it.
+#[test]
+fn workers_in_other_processes_refuse_a_sqlite_file() {
+    let db = std::env::temp_dir().join("fauna-never.db");
+    for (args, message) in [
+        (
+            &["worker"][..],
+            "fauna worker needs a database that several processes share",
+        ),
+        (
+            &["serve", "--addr", "127.0.0.1:0", "--workers", "0"][..],
+            "--workers 0 needs a database that `fauna worker` processes can share",
+        ),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_fauna"))
+            .args(args)
+            .arg("--db")
+            .arg(&db)
+            .arg("--data-dir")
+            .arg(std::env::temp_dir().join("fauna-never-data"))
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {stderr}");
+        assert!(stderr.contains(message), "{args:?}: {stderr}");
+    }
+    assert!(!db.exists(), "the refused database was created");
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! `POST /v1/templates/{id}/preview` (issue 21): a read token's live fit of
 //! one image, the template's newest prior, a moved click, and bad input.
 
-use crate::harness::*;
+use super::harness::*;
 use base64::Engine;
 use fauna::mesh::Vec3;
 use serde_json::{json, Value};
@@ -33,7 +33,9 @@ async fn a_read_token_previews_one_image_and_gets_bad_input_named() {
     let (write, read) = ("write-token-0123456789", "read-token-0123456789");
     let tokens =
         fauna::service::auth::Tokens::parse(&format!("write {write}\nread {read}\n")).unwrap();
-    let mut server = TestServer::start(|c| c.tokens = Some(tokens)).await;
+    let Some(mut server) = TestServer::start(|c| c.tokens = Some(tokens)).await else {
+        return;
+    };
     let api = server.api.with_token(write);
     let reader = server.api.with_token(read);
     let tid = api.upload_template("quad", TARGET_TETS).await["id"]
@@ -177,7 +179,9 @@ async fn wait_for_metric(api: &Api, name: &str, value: f64) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_preview_whose_client_leaves_stops() {
     use tokio::io::AsyncWriteExt;
-    let mut server = TestServer::start(|c| c.preview_threads = 1).await;
+    let Some(mut server) = TestServer::start(|c| c.preview_threads = 1).await else {
+        return;
+    };
     let api = server.api.clone();
     let tid = api.upload_template("quad", TARGET_TETS).await["id"]
         .as_i64()
@@ -196,7 +200,7 @@ async fn a_preview_whose_client_leaves_stops() {
         })
         .collect();
     let body = serde_json::to_vec(&json!({ "image": slow })).unwrap();
-    let addr = server.server.as_ref().unwrap().addr;
+    let addr = server.addr();
     let mut client = tokio::net::TcpStream::connect(addr).await.unwrap();
     let head = format!(
         "POST {path} HTTP/1.1\r\nhost: {addr}\r\ncontent-type: application/json\r\ncontent-length: {}\r\n\r\n",

@@ -3,7 +3,7 @@
 //! requests in and out of its schemas and every check (`--checks all`), must
 //! find nothing. `schemathesis.toml` says what the spec cannot.
 
-use crate::harness::TestServer;
+use super::harness::TestServer;
 use fauna::service::auth::Tokens;
 use std::process::Command;
 
@@ -27,9 +27,11 @@ async fn schemathesis_finds_no_request_or_answer_outside_the_spec() {
     }
     let token = "schemathesis-write-token";
     let tokens = Tokens::parse(&format!("write {token}")).unwrap();
-    let mut server = TestServer::start(|c| c.tokens = Some(tokens)).await;
+    let Some(mut server) = TestServer::start(|c| c.tokens = Some(tokens)).await else {
+        return;
+    };
     let root = env!("CARGO_MANIFEST_DIR");
-    let base = format!("http://{}", server.server.as_ref().unwrap().addr);
+    let base = format!("http://{}", server.addr());
     // Hypothesis keeps its files in the working directory.
     let scratch = tempfile::tempdir().unwrap();
     let mut command = Command::new("schemathesis");

@@ -22,8 +22,8 @@ pub async fn healthz() -> axum::Json<Status> {
     axum::Json(Status { status: "ok" })
 }
 
-/// Below this many free bytes on the disk of the data directory or of the
-/// database the server is not ready: its writes would fail.
+/// Below this many free bytes on the disk of the data directory or of a
+/// SQLite database the server is not ready: its writes would fail.
 pub const MIN_FREE_BYTES: u64 = 16 << 20;
 
 pub async fn readyz(state: AppStateRef) -> ApiResult<axum::Json<Status>> {
@@ -34,14 +34,11 @@ pub async fn readyz(state: AppStateRef) -> ApiResult<axum::Json<Status>> {
         .ready()
         .await
         .map_err(|e| not_ready(e.to_string()))?;
-    let db_dir = match state.config.db.parent() {
-        Some(dir) if !dir.as_os_str().is_empty() => dir,
-        _ => std::path::Path::new("."),
-    };
-    for (what, dir) in [
-        ("data directory", state.config.data_dir.as_path()),
-        ("database", db_dir),
-    ] {
+    let disks = [
+        Some(("data directory", state.config.data_dir.as_path())),
+        state.config.db.local_dir().map(|dir| ("database", dir)),
+    ];
+    for (what, dir) in disks.into_iter().flatten() {
         let free = free_bytes(dir)?;
         if free < MIN_FREE_BYTES {
             return Err(not_ready(format!(

@@ -1,8 +1,7 @@
 //! Annotation sets: an `annotations.json` document of a template, as uploaded.
 
 use super::{now_ms, Db, Tx};
-use sqlx::sqlite::SqliteRow;
-use sqlx::{FromRow, Row};
+use sqlx::Row;
 
 #[derive(Debug, Clone)]
 pub struct AnnotationSetRow {
@@ -16,19 +15,17 @@ pub struct AnnotationSetRow {
     pub created_at: i64,
 }
 
-impl FromRow<'_, SqliteRow> for AnnotationSetRow {
-    fn from_row(r: &SqliteRow) -> Result<AnnotationSetRow, sqlx::Error> {
-        Ok(AnnotationSetRow {
-            id: r.try_get("id")?,
-            template_id: r.try_get("template_id")?,
-            name: r.try_get("name")?,
-            images: r.try_get("images")?,
-            clicks: r.try_get("clicks")?,
-            annotations: r.try_get("annotations")?,
-            created_at: r.try_get("created_at")?,
-        })
-    }
-}
+from_row!(AnnotationSetRow, |r| {
+    Ok(AnnotationSetRow {
+        id: r.try_get("id")?,
+        template_id: r.try_get("template_id")?,
+        name: r.try_get("name")?,
+        images: r.try_get("images")?,
+        clicks: r.try_get("clicks")?,
+        annotations: r.try_get("annotations")?,
+        created_at: r.try_get("created_at")?,
+    })
+});
 
 /// Inserts an annotation set and returns its id.
 pub async fn insert(
@@ -39,9 +36,9 @@ pub async fn insert(
     clicks: i64,
     annotations: &str,
 ) -> Result<i64, sqlx::Error> {
-    sqlx::query_scalar(
+    run!(tx.conn(), |c| sqlx::query_scalar(
         "INSERT INTO annotation_sets (template_id, name, images, clicks, annotations, created_at)
-         VALUES (?, ?, ?, ?, ?, ?) RETURNING id",
+         VALUES ($1, $2, $3, $4, $5, $6) RETURNING id",
     )
     .bind(template_id)
     .bind(name)
@@ -49,15 +46,17 @@ pub async fn insert(
     .bind(clicks)
     .bind(annotations)
     .bind(now_ms())
-    .fetch_one(&mut **tx)
-    .await
+    .fetch_one(c)
+    .await)
 }
 
 pub async fn get(db: &Db, id: i64) -> Result<Option<AnnotationSetRow>, sqlx::Error> {
-    sqlx::query_as("SELECT * FROM annotation_sets WHERE id = ?")
-        .bind(id)
-        .fetch_optional(db.reader())
-        .await
+    run!(db.reader(), |c| sqlx::query_as(
+        "SELECT * FROM annotation_sets WHERE id = $1"
+    )
+    .bind(id)
+    .fetch_optional(c)
+    .await)
 }
 
 /// The sets of template `template_id`, by id.
@@ -67,12 +66,12 @@ pub async fn list(
     after: i64,
     limit: i64,
 ) -> Result<Vec<AnnotationSetRow>, sqlx::Error> {
-    sqlx::query_as(
-        "SELECT * FROM annotation_sets WHERE template_id = ? AND id > ? ORDER BY id LIMIT ?",
+    run!(db.reader(), |c| sqlx::query_as(
+        "SELECT * FROM annotation_sets WHERE template_id = $1 AND id > $2 ORDER BY id LIMIT $3",
     )
     .bind(template_id)
     .bind(after)
     .bind(limit)
-    .fetch_all(db.reader())
-    .await
+    .fetch_all(c)
+    .await)
 }

@@ -3,12 +3,15 @@
 //! the attempt back.
 //!
 //! - [`claim`] takes the oldest queued job in one `UPDATE … WHERE id =
-//!   (SELECT … ORDER BY created_at LIMIT 1) RETURNING …`, increments its
-//!   attempt and takes a lease until `lease_expires_at`;
+//!   (SELECT … ORDER BY created_at LIMIT 1) RETURNING …` (the `SELECT`
+//!   `FOR UPDATE SKIP LOCKED` on PostgreSQL, so concurrent claims take
+//!   different jobs), increments its attempt and takes a lease until
+//!   `lease_expires_at`;
 //! - [`heartbeat`] extends the lease while the fit runs;
 //! - every progress write and the final state carry the attempt number and
 //!   are refused when the job is no longer running that attempt (a stale
-//!   worker cannot overwrite a newer attempt);
+//!   worker cannot overwrite a newer attempt; on PostgreSQL the check locks
+//!   the row until the write commits);
 //! - [`reap`] requeues jobs whose lease expired, or fails them after
 //!   `max_attempts`.
 //!
@@ -16,13 +19,14 @@
 //! job's numbered log that the SSE stream serves.
 
 use super::results::ResultFile;
-use super::{json, json_text, now_ms, nullable_json, parsed, undecodable, Db, Tx};
+use super::{
+    json, json_text, now_ms, nullable_json, parsed, undecodable, Conn, Db, Tx, JOB_EVENTS,
+};
 use crate::fit::{FitParams, Mode};
 use crate::solve::SolverKind;
 use serde::Serialize;
 use serde_json::Value;
-use sqlx::sqlite::SqliteRow;
-use sqlx::{FromRow, Row};
+use sqlx::Row;
 
 /// A job's state, by its name in the database and the API.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -112,33 +116,31 @@ pub struct JobRow {
     pub updated_at: i64,
 }
 
-impl FromRow<'_, SqliteRow> for JobRow {
-    fn from_row(r: &SqliteRow) -> Result<JobRow, sqlx::Error> {
-        Ok(JobRow {
-            id: r.try_get("id")?,
-            template_id: r.try_get("template_id")?,
-            annotation_set_id: r.try_get("annotation_set_id")?,
-            image_ids: nullable_json(r, "image_ids")?,
-            mode: parsed(r, "mode")?,
-            solver: parsed(r, "solver")?,
-            params: json(r, "params")?,
-            prior_id: r.try_get("prior_id")?,
-            status: parsed(r, "status")?,
-            attempt: r.try_get("attempt")?,
-            max_attempts: r.try_get("max_attempts")?,
-            cancel_requested: r.try_get("cancel_requested")?,
-            lease_owner: r.try_get("lease_owner")?,
-            lease_expires_at: r.try_get("lease_expires_at")?,
-            error: r.try_get("error")?,
-            summary: nullable_json(r, "summary")?,
-            result_dir: r.try_get("result_dir")?,
-            created_at: r.try_get("created_at")?,
-            started_at: r.try_get("started_at")?,
-            finished_at: r.try_get("finished_at")?,
-            updated_at: r.try_get("updated_at")?,
-        })
-    }
-}
+from_row!(JobRow, |r| {
+    Ok(JobRow {
+        id: r.try_get("id")?,
+        template_id: r.try_get("template_id")?,
+        annotation_set_id: r.try_get("annotation_set_id")?,
+        image_ids: nullable_json(r, "image_ids")?,
+        mode: parsed(r, "mode")?,
+        solver: parsed(r, "solver")?,
+        params: json(r, "params")?,
+        prior_id: r.try_get("prior_id")?,
+        status: parsed(r, "status")?,
+        attempt: r.try_get("attempt")?,
+        max_attempts: r.try_get("max_attempts")?,
+        cancel_requested: r.try_get("cancel_requested")?,
+        lease_owner: r.try_get("lease_owner")?,
+        lease_expires_at: r.try_get("lease_expires_at")?,
+        error: r.try_get("error")?,
+        summary: nullable_json(r, "summary")?,
+        result_dir: r.try_get("result_dir")?,
+        created_at: r.try_get("created_at")?,
+        started_at: r.try_get("started_at")?,
+        finished_at: r.try_get("finished_at")?,
+        updated_at: r.try_get("updated_at")?,
+    })
+});
 
 impl JobRow {
     /// The directory of the results (relative to the data directory), once
@@ -164,24 +166,35 @@ pub struct NewJob {
     pub max_attempts: i64,
 }
 
-/// Appends an event to the job's log; returns its sequence number.
+/// Appends an event to the job's log; returns its sequence number. Every
+/// caller has locked the job's row in `tx` first (an `UPDATE` of it, or
+/// [`holds`]), so appends to one job are serialised on PostgreSQL too;
+/// there the commit also notifies [`JOB_EVENTS`] listeners ([`Db::listen`]).
 pub async fn append_event(
     tx: &mut Tx,
     job_id: i64,
     event: &str,
     data: &impl Serialize,
 ) -> Result<i64, sqlx::Error> {
-    sqlx::query_scalar(
+    let seq = run!(tx.conn(), |c| sqlx::query_scalar(
         "INSERT INTO events (job_id, seq, event, data, created_at)
-         VALUES (?1, (SELECT COALESCE(MAX(seq), 0) + 1 FROM events WHERE job_id = ?1), ?2, ?3, ?4)
+         VALUES ($1, (SELECT COALESCE(MAX(seq), 0) + 1 FROM events WHERE job_id = $1), $2, $3, $4)
          RETURNING seq",
     )
     .bind(job_id)
     .bind(event)
     .bind(json_text(data)?)
     .bind(now_ms())
-    .fetch_one(&mut **tx)
-    .await
+    .fetch_one(c)
+    .await)?;
+    if let Conn::Postgres(c) = tx.conn() {
+        sqlx::query("SELECT pg_notify($1, $2)")
+            .bind(JOB_EVENTS)
+            .bind(job_id.to_string())
+            .execute(c)
+            .await?;
+    }
+    Ok(seq)
 }
 
 /// The data of a `state` event: the job entered `status` on `attempt`.
@@ -203,10 +216,10 @@ fn state_event(status: JobStatus, attempt: i64, error: Option<&str>) -> StateEve
 pub async fn insert(tx: &mut Tx, job: &NewJob) -> Result<JobRow, sqlx::Error> {
     let now = now_ms();
     let image_ids = job.image_ids.as_ref().map(json_text).transpose()?;
-    let row: JobRow = sqlx::query_as(
+    let row: JobRow = run!(tx.conn(), |c| sqlx::query_as(
         "INSERT INTO jobs (template_id, annotation_set_id, image_ids, mode, solver, params,
             prior_id, status, max_attempts, created_at, updated_at)
-         VALUES (?, ?, ?, ?, ?, ?, ?, 'queued', ?, ?, ?) RETURNING *",
+         VALUES ($1, $2, $3, $4, $5, $6, $7, 'queued', $8, $9, $10) RETURNING *",
     )
     .bind(job.template_id)
     .bind(job.annotation_set_id)
@@ -218,8 +231,8 @@ pub async fn insert(tx: &mut Tx, job: &NewJob) -> Result<JobRow, sqlx::Error> {
     .bind(job.max_attempts)
     .bind(now)
     .bind(now)
-    .fetch_one(&mut **tx)
-    .await?;
+    .fetch_one(c)
+    .await)?;
     append_event(
         tx,
         row.id,
@@ -237,10 +250,12 @@ pub async fn get(db: &Db, id: i64) -> Result<Option<JobRow>, sqlx::Error> {
         Ok(row) => return Ok(Some(row)),
         Err(generation) => generation,
     };
-    let row: Option<JobRow> = sqlx::query_as("SELECT * FROM jobs WHERE id = ?")
-        .bind(id)
-        .fetch_optional(db.reader())
-        .await?;
+    let row: Option<JobRow> = run!(db.reader(), |c| sqlx::query_as(
+        "SELECT * FROM jobs WHERE id = $1"
+    )
+    .bind(id)
+    .fetch_optional(c)
+    .await)?;
     if let Some(row) = &row {
         db.cache_job(generation, row);
     }
@@ -254,25 +269,27 @@ pub async fn list(
     after: i64,
     limit: i64,
 ) -> Result<Vec<JobRow>, sqlx::Error> {
-    sqlx::query_as(
-        "SELECT * FROM jobs WHERE (?1 IS NULL OR status = ?1) AND (?2 IS NULL OR template_id = ?2)
-         AND id > ?3 ORDER BY id LIMIT ?4",
+    run!(db.reader(), |c| sqlx::query_as(
+        "SELECT * FROM jobs WHERE ($1 IS NULL OR status = $1) AND ($2 IS NULL OR template_id = $2)
+         AND id > $3 ORDER BY id LIMIT $4",
     )
     .bind(status.map(JobStatus::name))
     .bind(template_id)
     .bind(after)
     .bind(limit)
-    .fetch_all(db.reader())
-    .await
+    .fetch_all(c)
+    .await)
 }
 
 /// Jobs per state, for `/metrics`.
 pub async fn counts(db: &Db) -> Result<Vec<(JobStatus, i64)>, sqlx::Error> {
-    sqlx::query("SELECT status, COUNT(*) AS jobs FROM jobs GROUP BY status")
-        .fetch_all(db.reader())
-        .await?
-        .iter()
-        .map(|r| Ok((parsed(r, "status")?, r.try_get("jobs")?)))
+    let rows: Vec<(String, i64)> = run!(db.reader(), |c| sqlx::query_as(
+        "SELECT status, COUNT(*) FROM jobs GROUP BY status"
+    )
+    .fetch_all(c)
+    .await)?;
+    rows.into_iter()
+        .map(|(status, jobs)| Ok((status.parse().map_err(|e| undecodable("status", e))?, jobs)))
         .collect()
 }
 
@@ -282,12 +299,12 @@ pub(super) async fn active_using(
     column: &'static str,
     id: i64,
 ) -> Result<i64, sqlx::Error> {
-    sqlx::query_scalar(&format!(
-        "SELECT COUNT(*) FROM jobs WHERE {column} = ? AND status IN ('queued', 'running')"
+    run!(tx.conn(), |c| sqlx::query_scalar(&format!(
+        "SELECT COUNT(*) FROM jobs WHERE {column} = $1 AND status IN ('queued', 'running')"
     ))
     .bind(id)
-    .fetch_one(&mut **tx)
-    .await
+    .fetch_one(c)
+    .await)
 }
 
 /// A claimed job: its id and the attempt the worker runs.
@@ -301,18 +318,21 @@ pub struct Claim {
 pub async fn claim(db: &Db, owner: &str, lease_ms: i64) -> Result<Option<Claim>, sqlx::Error> {
     let mut tx = db.write().await?;
     let now = now_ms();
-    let claimed: Option<(i64, i64)> = sqlx::query_as(
-        "UPDATE jobs SET status = 'running', attempt = attempt + 1, lease_owner = ?1,
-            lease_expires_at = ?2, started_at = COALESCE(started_at, ?3), updated_at = ?3,
+    let claim = format!(
+        "UPDATE jobs SET status = 'running', attempt = attempt + 1, lease_owner = $1,
+            lease_expires_at = $2, started_at = COALESCE(started_at, $3), updated_at = $3,
             summary = NULL, error = NULL
-         WHERE id = (SELECT id FROM jobs WHERE status = 'queued' ORDER BY created_at, id LIMIT 1)
+         WHERE id = (SELECT id FROM jobs WHERE status = 'queued' ORDER BY created_at, id LIMIT 1
+            {})
          RETURNING id, attempt",
-    )
-    .bind(owner)
-    .bind(now + lease_ms)
-    .bind(now)
-    .fetch_optional(&mut *tx)
-    .await?;
+        tx.lock("FOR UPDATE SKIP LOCKED")
+    );
+    let claimed: Option<(i64, i64)> = run!(tx.conn(), |c| sqlx::query_as(&claim)
+        .bind(owner)
+        .bind(now + lease_ms)
+        .bind(now)
+        .fetch_optional(c)
+        .await)?;
     let Some((job_id, attempt)) = claimed else {
         return Ok(None);
     };
@@ -338,30 +358,36 @@ pub enum Beat {
 
 pub async fn heartbeat(db: &Db, claim: Claim, lease_ms: i64) -> Result<Beat, sqlx::Error> {
     let mut tx = db.write().await?;
-    let cancel: Option<i64> = sqlx::query_scalar(
-        "UPDATE jobs SET lease_expires_at = ? WHERE id = ? AND attempt = ? AND status = 'running'
+    let cancel: Option<bool> = run!(tx.conn(), |c| {
+        sqlx::query_scalar(
+        "UPDATE jobs SET lease_expires_at = $1 WHERE id = $2 AND attempt = $3 AND status = 'running'
          RETURNING cancel_requested",
     )
     .bind(now_ms() + lease_ms)
     .bind(claim.job_id)
     .bind(claim.attempt)
-    .fetch_optional(&mut *tx)
-    .await?;
+    .fetch_optional(c)
+    .await
+    })?;
     tx.commit().await?;
     Ok(match cancel {
-        Some(c) => Beat::Held { cancel: c != 0 },
+        Some(cancel) => Beat::Held { cancel },
         None => Beat::Lost,
     })
 }
 
+/// Whether `claim` is the job's running attempt; the row stays locked until
+/// `tx` ends.
 async fn holds(tx: &mut Tx, claim: Claim) -> Result<bool, sqlx::Error> {
-    let found: Option<i64> = sqlx::query_scalar(
-        "SELECT id FROM jobs WHERE id = ? AND attempt = ? AND status = 'running'",
-    )
-    .bind(claim.job_id)
-    .bind(claim.attempt)
-    .fetch_optional(&mut **tx)
-    .await?;
+    let sql = format!(
+        "SELECT id FROM jobs WHERE id = $1 AND attempt = $2 AND status = 'running' {}",
+        tx.lock("FOR UPDATE")
+    );
+    let found: Option<i64> = run!(tx.conn(), |c| sqlx::query_scalar(&sql)
+        .bind(claim.job_id)
+        .bind(claim.attempt)
+        .fetch_optional(c)
+        .await)?;
     Ok(found.is_some())
 }
 
@@ -378,21 +404,26 @@ pub async fn record_progress(
         return Ok(false);
     }
     let text = record.to_string();
-    sqlx::query(
-        "INSERT OR REPLACE INTO progress (job_id, attempt, step, record) VALUES (?, ?, ?, ?)",
+    run!(tx.conn(), |c| sqlx::query(
+        "INSERT INTO progress (job_id, attempt, step, record) VALUES ($1, $2, $3, $4)
+         ON CONFLICT (job_id, attempt, step) DO UPDATE SET record = excluded.record",
     )
     .bind(claim.job_id)
     .bind(claim.attempt)
     .bind(step)
     .bind(&text)
-    .execute(&mut *tx)
-    .await?;
-    sqlx::query("UPDATE jobs SET summary = ?, updated_at = ? WHERE id = ?")
-        .bind(&text)
-        .bind(now_ms())
-        .bind(claim.job_id)
-        .execute(&mut *tx)
-        .await?;
+    .execute(c)
+    .await
+    .map(drop))?;
+    run!(tx.conn(), |c| sqlx::query(
+        "UPDATE jobs SET summary = $1, updated_at = $2 WHERE id = $3"
+    )
+    .bind(&text)
+    .bind(now_ms())
+    .bind(claim.job_id)
+    .execute(c)
+    .await
+    .map(drop))?;
     let mut data = record.clone();
     if let Value::Object(map) = &mut data {
         map.insert("attempt".into(), claim.attempt.into());
@@ -404,13 +435,13 @@ pub async fn record_progress(
 
 /// The progress records of the job's current attempt, in step order.
 pub async fn progress(db: &Db, job: &JobRow) -> Result<Vec<Value>, sqlx::Error> {
-    let texts: Vec<String> = sqlx::query_scalar(
-        "SELECT record FROM progress WHERE job_id = ? AND attempt = ? ORDER BY step",
+    let texts: Vec<String> = run!(db.reader(), |c| sqlx::query_scalar(
+        "SELECT record FROM progress WHERE job_id = $1 AND attempt = $2 ORDER BY step",
     )
     .bind(job.id)
     .bind(job.attempt)
-    .fetch_all(db.reader())
-    .await?;
+    .fetch_all(c)
+    .await)?;
     texts
         .iter()
         .map(|t| serde_json::from_str(t).map_err(|e| undecodable("record", e)))
@@ -445,10 +476,11 @@ pub async fn finish(db: &Db, claim: Claim, outcome: &Outcome) -> Result<bool, sq
         Outcome::Released => (JobStatus::Queued, None, None),
     };
     let finished = status.is_finished().then_some(now);
-    sqlx::query(
-        "UPDATE jobs SET status = ?, error = ?, result_dir = ?, finished_at = ?, updated_at = ?,
+    run!(tx.conn(), |c| {
+        sqlx::query(
+        "UPDATE jobs SET status = $1, error = $2, result_dir = $3, finished_at = $4, updated_at = $5,
             lease_owner = NULL, lease_expires_at = NULL
-         WHERE id = ?",
+         WHERE id = $6",
     )
     .bind(status.name())
     .bind(error)
@@ -456,21 +488,29 @@ pub async fn finish(db: &Db, claim: Claim, outcome: &Outcome) -> Result<bool, sq
     .bind(finished)
     .bind(now)
     .bind(claim.job_id)
-    .execute(&mut *tx)
-    .await?;
+    .execute(c)
+    .await
+    .map(drop)
+    })?;
     if let Outcome::Succeeded { files, .. } = outcome {
-        sqlx::query("DELETE FROM results WHERE job_id = ?")
-            .bind(claim.job_id)
-            .execute(&mut *tx)
-            .await?;
+        run!(tx.conn(), |c| sqlx::query(
+            "DELETE FROM results WHERE job_id = $1"
+        )
+        .bind(claim.job_id)
+        .execute(c)
+        .await
+        .map(drop))?;
         for f in files {
-            sqlx::query("INSERT INTO results (job_id, name, bytes, sha256) VALUES (?, ?, ?, ?)")
-                .bind(claim.job_id)
-                .bind(&f.name)
-                .bind(f.bytes)
-                .bind(&f.sha256)
-                .execute(&mut *tx)
-                .await?;
+            run!(tx.conn(), |c| sqlx::query(
+                "INSERT INTO results (job_id, name, bytes, sha256) VALUES ($1, $2, $3, $4)"
+            )
+            .bind(claim.job_id)
+            .bind(&f.name)
+            .bind(f.bytes)
+            .bind(&f.sha256)
+            .execute(c)
+            .await
+            .map(drop))?;
         }
     }
     append_event(
@@ -499,14 +539,16 @@ pub enum CancelOutcome {
 pub async fn cancel(db: &Db, id: i64) -> Result<CancelOutcome, sqlx::Error> {
     let mut tx = db.write().await?;
     let now = now_ms();
-    let cancelled: Option<JobRow> = sqlx::query_as(
-        "UPDATE jobs SET status = 'cancelled', cancel_requested = 1, finished_at = ?1, updated_at = ?1
-         WHERE id = ?2 AND status = 'queued' RETURNING *",
+    let cancelled: Option<JobRow> = run!(tx.conn(), |c| {
+        sqlx::query_as(
+        "UPDATE jobs SET status = 'cancelled', cancel_requested = TRUE, finished_at = $1, updated_at = $1
+         WHERE id = $2 AND status = 'queued' RETURNING *",
     )
     .bind(now)
     .bind(id)
-    .fetch_optional(&mut *tx)
-    .await?;
+    .fetch_optional(c)
+    .await
+    })?;
     if let Some(job) = cancelled {
         append_event(
             &mut tx,
@@ -518,22 +560,26 @@ pub async fn cancel(db: &Db, id: i64) -> Result<CancelOutcome, sqlx::Error> {
         tx.commit().await?;
         return Ok(CancelOutcome::Cancelled(job));
     }
-    let requested: Option<JobRow> = sqlx::query_as(
-        "UPDATE jobs SET cancel_requested = 1, updated_at = ? WHERE id = ? AND status = 'running'
+    let requested: Option<JobRow> = run!(tx.conn(), |c| {
+        sqlx::query_as(
+        "UPDATE jobs SET cancel_requested = TRUE, updated_at = $1 WHERE id = $2 AND status = 'running'
          RETURNING *",
     )
     .bind(now)
     .bind(id)
-    .fetch_optional(&mut *tx)
-    .await?;
+    .fetch_optional(c)
+    .await
+    })?;
     if let Some(job) = requested {
         tx.commit().await?;
         return Ok(CancelOutcome::Requested(job));
     }
-    let found: Option<JobRow> = sqlx::query_as("SELECT * FROM jobs WHERE id = ?")
-        .bind(id)
-        .fetch_optional(&mut *tx)
-        .await?;
+    let found: Option<JobRow> = run!(tx.conn(), |c| sqlx::query_as(
+        "SELECT * FROM jobs WHERE id = $1"
+    )
+    .bind(id)
+    .fetch_optional(c)
+    .await)?;
     tx.rollback().await?;
     Ok(found.map_or(CancelOutcome::NotFound, CancelOutcome::Finished))
 }
@@ -544,17 +590,20 @@ pub async fn cancel(db: &Db, id: i64) -> Result<CancelOutcome, sqlx::Error> {
 pub async fn reap(db: &Db, all: bool) -> Result<Vec<(i64, JobStatus)>, sqlx::Error> {
     let mut tx = db.write().await?;
     let now = now_ms();
-    let expired: Vec<(i64, i64, i64, i64)> = sqlx::query_as(
+    let sql = format!(
         "SELECT id, attempt, max_attempts, cancel_requested FROM jobs
-         WHERE status = 'running' AND (?1 OR lease_expires_at IS NULL OR lease_expires_at < ?2)",
-    )
-    .bind(all)
-    .bind(now)
-    .fetch_all(&mut *tx)
-    .await?;
+         WHERE status = 'running' AND ($1 OR lease_expires_at IS NULL OR lease_expires_at < $2)
+         {}",
+        tx.lock("FOR UPDATE")
+    );
+    let expired: Vec<(i64, i64, i64, bool)> = run!(tx.conn(), |c| sqlx::query_as(&sql)
+        .bind(all)
+        .bind(now)
+        .fetch_all(c)
+        .await)?;
     let mut touched = Vec::new();
     for (id, attempt, max_attempts, cancel) in expired {
-        let (status, error) = if cancel != 0 {
+        let (status, error) = if cancel {
             (JobStatus::Cancelled, None)
         } else if attempt >= max_attempts {
             (
@@ -567,17 +616,18 @@ pub async fn reap(db: &Db, all: bool) -> Result<Vec<(i64, JobStatus)>, sqlx::Err
             (JobStatus::Queued, None)
         };
         let finished = status.is_finished().then_some(now);
-        sqlx::query(
-            "UPDATE jobs SET status = ?, error = ?, finished_at = ?, updated_at = ?,
-                lease_owner = NULL, lease_expires_at = NULL WHERE id = ?",
+        run!(tx.conn(), |c| sqlx::query(
+            "UPDATE jobs SET status = $1, error = $2, finished_at = $3, updated_at = $4,
+                lease_owner = NULL, lease_expires_at = NULL WHERE id = $5",
         )
         .bind(status.name())
         .bind(&error)
         .bind(finished)
         .bind(now)
         .bind(id)
-        .execute(&mut *tx)
-        .await?;
+        .execute(c)
+        .await
+        .map(drop))?;
         append_event(
             &mut tx,
             id,
@@ -599,24 +649,24 @@ pub struct Event {
     pub data: String,
 }
 
-impl FromRow<'_, SqliteRow> for Event {
-    fn from_row(r: &SqliteRow) -> Result<Event, sqlx::Error> {
-        Ok(Event {
-            seq: r.try_get("seq")?,
-            event: r.try_get("event")?,
-            data: r.try_get("data")?,
-        })
-    }
-}
+from_row!(Event, |r| {
+    Ok(Event {
+        seq: r.try_get("seq")?,
+        event: r.try_get("event")?,
+        data: r.try_get("data")?,
+    })
+});
 
 pub async fn events_after(db: &Db, job_id: i64, after: i64) -> Result<Vec<Event>, sqlx::Error> {
-    sqlx::query_as(
-        "SELECT seq, event, data FROM events WHERE job_id = ? AND seq > ? ORDER BY seq LIMIT 1000",
+    run!(db.reader(), |c| {
+        sqlx::query_as(
+        "SELECT seq, event, data FROM events WHERE job_id = $1 AND seq > $2 ORDER BY seq LIMIT 1000",
     )
     .bind(job_id)
     .bind(after)
-    .fetch_all(db.reader())
+    .fetch_all(c)
     .await
+    })
 }
 
 #[cfg(test)]
@@ -641,7 +691,9 @@ mod tests {
     #[tokio::test]
     async fn a_job_row_that_does_not_parse_is_a_decoding_error() {
         let dir = tempfile::tempdir().unwrap();
-        let db = Db::open(&dir.path().join("fauna.db"), 1).await.unwrap();
+        let db = Db::open(&dir.path().join("fauna.db").into(), 1)
+            .await
+            .unwrap();
         let mut tx = db.write().await.unwrap();
         for statement in [
             "INSERT INTO templates (id, name, format, target_tets, seed, surface_vertices,
@@ -650,7 +702,11 @@ mod tests {
             "INSERT INTO annotation_sets (id, template_id, images, clicks, annotations, created_at)
              VALUES (1, 1, 1, 6, '{}', 0)",
         ] {
-            sqlx::query(statement).execute(&mut *tx).await.unwrap();
+            run!(tx.conn(), |c| sqlx::query(statement)
+                .execute(c)
+                .await
+                .map(drop))
+            .unwrap();
         }
         let job = NewJob {
             template_id: 1,
@@ -663,11 +719,14 @@ mod tests {
             max_attempts: 1,
         };
         let id = insert(&mut tx, &job).await.unwrap().id;
-        sqlx::query("UPDATE jobs SET mode = 'bounded' WHERE id = ?")
-            .bind(id)
-            .execute(&mut *tx)
-            .await
-            .unwrap();
+        run!(tx.conn(), |c| sqlx::query(
+            "UPDATE jobs SET mode = 'bounded' WHERE id = $1"
+        )
+        .bind(id)
+        .execute(c)
+        .await
+        .map(drop))
+        .unwrap();
         tx.commit().await.unwrap();
         match get(&db, id).await {
             Err(sqlx::Error::ColumnDecode { index, source }) => {
