@@ -177,8 +177,9 @@ pub fn vertex_stiffness(template: &PreparedTemplate, s: &[f64]) -> Vec<f64> {
 pub const STIFFNESS_FLOOR: f64 = 1e-3;
 
 /// Moreland's "smooth cool-warm" diverging map (2009), sRGB control points at
-/// t = 0, 1/8, …, 1: blue (rigid), neutral grey, red (flexible).
-const COOL_WARM: [[u8; 3]; 9] = [
+/// t = 0, 1/8, …, 1: blue (rigid), neutral grey, red (flexible). The web UI
+/// colours with the same stops (`/ui/heat-stops.js`).
+pub const COOL_WARM: [[u8; 3]; 9] = [
     [59, 76, 192],
     [98, 130, 234],
     [141, 176, 254],

@@ -5,8 +5,9 @@
 // prior and inspect it; then fit a set with a deliberately wrong click, see
 // it flagged, and fix it into a new set. Along the way, the preview fit that
 // Annotate lays over a photo follows a moved click, and Results lays each
-// image's fitted mesh over its photo. Any console error or page error fails
-// it.
+// image's fitted mesh over its photo; the charts, progress and times of a
+// job, the stiffness legend of Results and Priors, counts and sizes in
+// words. Any console error or page error fails it.
 // Used by run.mjs (the test) and screenshots.mjs (docs/screenshots/).
 
 import { chromium } from 'playwright-core';
@@ -217,6 +218,77 @@ async function previewFollowsClicks(page, clicks, { log }) {
   await page.mouse.wheel(0, 300);
 }
 
+/** Counts that read "1 images", "1 clicks"…: every count should agree with its noun. */
+const WRONG_PLURAL = /(^|[^\d.])1 (images|clicks|pairs|iterations|tets|vertices|faces|bytes|suspect clicks|suspects)\b/;
+
+async function checkPlurals(page, view) {
+  const text = await page.textContent('#view');
+  const options = await page.$$eval('#view option', (os) => os.map((o) => o.textContent).join('\n'));
+  const wrong = `${text}\n${options}`.match(WRONG_PLURAL);
+  check(!wrong, `${view} pluralises its counts (${wrong?.[0]})`);
+}
+
+/** The stiffness legend shown: its words and numbers, and its bar's colours. */
+const legendOf = (page) => page.$eval('#stiffness-legend', (l) => ({
+  text: [...l.children].map((c) => c.textContent).join(' | '),
+  gradient: getComputedStyle(l.querySelector('.bar')).backgroundImage,
+}));
+
+/**
+ * Starts recording, at each change of the Jobs view, the shown job's
+ * progress and state in the detail and in its row of the list.
+ */
+const WATCH_PROGRESS = () => {
+  window.e2eProgress = [];
+  new MutationObserver(() => {
+    const bar = document.querySelector('#job-progress');
+    const id = location.hash.match(/job=(\d+)/)?.[1];
+    const row = id && document.querySelector(`#job-list tr[data-id="${id}"]`);
+    if (!bar || !row) return;
+    window.e2eProgress.push({
+      detail: `${bar.getAttribute('value')}/${bar.getAttribute('max')} ${document.querySelector('#job-status').textContent}`,
+      list: `${row.cells[3].textContent} ${row.cells[2].textContent}`,
+    });
+  }).observe(document.querySelector('#view'), { subtree: true, childList: true, characterData: true, attributes: true });
+};
+
+/**
+ * The charts of a job: axis labels in plain numbers, the legend off the plot
+ * and inside the canvas, every point in the plot; and, drawn in the page on
+ * a canvas of their own, two equal values (and two a millionth apart) as a
+ * flat line in the middle of the plot, on a linear and a log axis.
+ */
+async function checkCharts(page) {
+  const layouts = await page.$$eval('.charts canvas', (cs) => cs.map((c) => ({ id: c.id, width: c.clientWidth, height: c.clientHeight, ...JSON.parse(c.dataset.layout) })));
+  const flat = await page.evaluate(async () => {
+    const { lineChart } = await import('/ui/chart.js');
+    const canvas = document.createElement('canvas');
+    canvas.style.cssText = 'width: 400px; height: 170px';
+    document.body.append(canvas);
+    const drawn = [[1.5, 1.5, false], [1.5, 1.5 + 1e-6, false], [16, 16, true], [16, 16.00001, true]].map(([a, b, log]) => {
+      lineChart(canvas, 'flat', [{ name: 'max', color: '#000', values: [a, b] }], { log });
+      return { id: `flat ${a}, ${b}${log ? ' (log)' : ''}`, width: 400, height: 170, ...JSON.parse(canvas.dataset.layout) };
+    });
+    canvas.remove();
+    return drawn;
+  });
+  for (const l of [...layouts, ...flat]) {
+    const { plot, legend } = l;
+    const say = `${l.id}: ${JSON.stringify({ labels: l.labels, plot, legend })}`;
+    check(l.labels.length === 3 && l.labels.every((t) => /^-?\d+(\.\d+)?$/.test(t)), `the axis labels are plain numbers (${say})`);
+    const apart = legend.x >= plot.x + plot.width || legend.x + legend.width <= plot.x || legend.y >= plot.y + plot.height || legend.y + legend.height <= plot.y;
+    check(apart && legend.x + legend.width <= l.width && legend.y + legend.height <= l.height, `the legend is beside the plot, in the canvas (${say})`);
+    const inside = l.points.flat().filter(([, y]) => y !== null).every(([x, y]) => x >= plot.x && x <= plot.x + plot.width && y >= plot.y && y <= plot.y + plot.height);
+    check(inside, `every point is in the plot (${say})`);
+  }
+  for (const l of flat) {
+    const [[, y0], [, y1]] = l.points[0];
+    const middle = l.plot.y + l.plot.height / 2;
+    check(Math.abs(y0 - y1) < 1 && Math.abs(y0 - middle) < 1, `two equal values draw flat in the middle (${l.id}: ${y0}, ${y1})`);
+  }
+  return layouts.map((l) => `${l.id} ${l.labels.join('/')}`).join(', ');
+}
+
 /** Presses "Start job": the body the page sent and the job the server queued. */
 async function startJob(page) {
   const [response] = await Promise.all([
@@ -309,10 +381,14 @@ async function fixWrongClick(page, { url, api, templateId, annotations, photos, 
     await api(`/v1/templates/${templateId}/annotations/${set.id}/photos/${wrong.images[i].id}`, { method: 'POST', headers: { 'Content-Type': photo.mimeType }, body: photo.buffer });
   }
   const before = await api(`/v1/templates/${templateId}/annotations/${set.id}`);
+  // A set of one image, for its label in the Jobs view's list of sets.
+  const single = await api(`/v1/templates/${templateId}/annotations?name=e2e-one`, { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify({ ...annotations, images: annotations.images.slice(0, 1) }) });
 
   log(`robust: click ${k + 1} of ${image.id} moved ${distance.toFixed(0)} px, a short job`);
   await page.goto(`${url}/#/jobs?template=${templateId}&set=${set.id}`);
   await page.waitForFunction((id) => document.querySelector('#job-set')?.value === id, String(set.id));
+  const label = await page.textContent(`#job-set option[value="${single.id}"]`);
+  check(label === `#${single.id} e2e-one (1 image, ${annotations.images[0].clicks.length} clicks)`, `a set of one image says so (${label})`);
   check(await page.isChecked('#param-robust'), 'robust clicks are on by default');
   await page.fill('#param-steps', '2');
   await page.fill('#param-max_iter', '2');
@@ -427,6 +503,7 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     const templateId = await page.getAttribute('#upload-status', 'data-uploaded');
     await page.waitForSelector(`#template-viewer[data-ready="${templateId}"]`);
     check((await canvasStats(page, '#template-viewer canvas')).differ > 1000, 'the template view renders the mesh');
+    await checkPlurals(page, 'Templates');
     await shot(page, 'templates');
 
     log('annotate: photos and click pairs');
@@ -494,6 +571,7 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     await page.click('#save-set');
     await page.waitForSelector('#saved-set');
     check(!(await page.textContent('#photo-tabs')).includes('⚠'), 'the saved set has no issues left');
+    await checkPlurals(page, 'Annotate');
     const setId = await page.getAttribute('#saved-set', 'data-set');
 
     log('jobs: a short proposed fit');
@@ -504,6 +582,7 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     await page.fill('#param-steps', '3');
     await page.fill('#param-max_iter', '3');
     check(await page.isChecked('#param-robust'), 'robust clicks are on by default');
+    await page.evaluate(WATCH_PROGRESS);
     const { sent, job } = await startJob(page);
     check(sent.params.robust === true, `the form sent params.robust (${JSON.stringify(sent.params)})`);
     check((await api(`/v1/jobs/${job.id}`)).params.robust === true, 'the job is robust');
@@ -512,6 +591,26 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     check((await page.getAttribute('#job-progress', 'value')) === '3', 'the progress bar is full');
     check((await canvasStats(page, '#chart-energy')).differ > 200, 'the energy chart is drawn');
     check((await canvasStats(page, '#chart-distortion')).differ > 100, 'the distortion chart is drawn');
+    log(`jobs: charts ${await checkCharts(page)}`);
+    // The list and the detail said the same at every change.
+    const seen = await page.evaluate(() => window.e2eProgress);
+    const disagree = seen.filter((p) => p.detail !== p.list);
+    check(seen.length && !disagree.length, `the job list and the detail agree on progress (${seen.length} changes, ${JSON.stringify(disagree.slice(0, 3))})`);
+    // Stop reasons in words; the caption's time is the job's.
+    const done = await api(`/v1/jobs/${job.id}`);
+    const { records } = await api(`/v1/jobs/${job.id}/progress`);
+    const reasons = await page.$$eval('#job-detail tbody tr', (rows) => rows.map((r) => r.cells[3].textContent));
+    const words = records.map((r) => (r.stop_reason === 'max_iter' ? 'did not converge (iteration limit)' : r.stop_reason));
+    check(JSON.stringify(reasons) === JSON.stringify(words), `the stop reasons are in words (${reasons.join('; ')})`);
+    await page.waitForSelector('#job-step:has-text("the job took")');
+    const caption = await page.textContent('#job-step');
+    const took = Number((caption.match(/the job took ([\d.]+) s$/) || [])[1]);
+    const wall = (Date.parse(done.finished_at) - Date.parse(done.started_at)) / 1000;
+    const steps = records.reduce((sum, r) => sum + r.seconds, 0);
+    check(Math.abs(took - wall) <= 0.006 * wall + 0.001 && took * 1.006 >= steps, `the caption gives the job's time (${caption}; ${wall} s from start to end, ${steps} s in the steps)`);
+    check(caption.includes(words[words.length - 1]), `the caption says how the last step stopped (${caption})`);
+    log(`jobs: ${seen.length} progress changes agreed; ${caption}`);
+    await checkPlurals(page, 'Jobs');
     await shot(page, 'jobs');
 
     log('results: 3D view, overlay, toggles, prior');
@@ -533,6 +632,29 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     await page.check('#toggle-tets');
     await page.check('#toggle-ghost');
     check((await canvasStats(page, '#results-viewer canvas')).differ > 1000, 'the mesh with tets and ghost renders');
+    // The mesh is coloured by the legend's map, the server's (its COLOR_0 linearises the same sRGB).
+    const colours = await page.evaluate(async (jobId) => {
+      const [{ heatColors }, { getBytes }, { parseGlb }] = await Promise.all(['heat', 'api', 'glb'].map((m) => import(`/ui/${m}.js`)));
+      const glb = parseGlb(await getBytes(`/v1/jobs/${jobId}/results/stiffness.glb`));
+      const shown = window.faunaResults.viewer.layers.get('deformed').mesh.colors;
+      const ours = heatColors(glb.stiffness);
+      const linear = (c) => (c <= 0.04045 ? c / 12.92 : ((c + 0.055) / 1.055) ** 2.4);
+      let server = 0;
+      let mesh = 0;
+      ours.forEach((c, i) => { server = Math.max(server, Math.abs(linear(c) - glb.colors[i])); mesh = Math.max(mesh, Math.abs(c - shown[i])); });
+      return { server, mesh, n: ours.length / 3 };
+    }, job.id);
+    check(colours.n > 100 && colours.server < 1e-3 && colours.mesh === 0, `Results colours the mesh with the server's map (${JSON.stringify(colours)})`);
+    const resultsLegend = await legendOf(page);
+    check(/^stiff \(rigid\) \| soft \(bends\) \|  \| 0 \| [\d.]+ \| [\d.]+ \| s per vertex, log scale$/.test(resultsLegend.text), `the legend says which end is stiff and which soft (${resultsLegend.text})`);
+    const index = await api(`/v1/jobs/${job.id}/results`);
+    const sizes = await page.$$eval('#downloads button', (bs) => bs.map((b) => b.textContent));
+    check(sizes.length === index.files.length && index.files.every((f, i) => {
+      const [, name, number, unit] = sizes[i].match(/^(\S+) \(([\d.]+) (bytes?|kB|MB)\)$/) || [];
+      const [want, scale] = f.bytes < 1e3 ? [f.bytes === 1 ? 'byte' : 'bytes', 1] : f.bytes < 1e6 ? ['kB', 1e3] : ['MB', 1e6];
+      return name === f.name && unit === want && Math.abs(Number(number) * scale - f.bytes) <= 0.005 * f.bytes;
+    }), `the downloads say their sizes in kB and MB (${sizes.join(', ')})`);
+    await checkPlurals(page, 'Results');
     await shot(page, 'results');
     await page.uncheck('#toggle-tets');
     await page.uncheck('#toggle-ghost');
@@ -546,6 +668,9 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     await page.waitForSelector('#prior-viewer[data-ready]');
     check((await page.locator('#prior-list tbody tr').count()) === 1, 'the prior is listed');
     check((await canvasStats(page, '#prior-viewer canvas')).differ > 1000, 'the prior renders on the template');
+    const priorsLegend = await legendOf(page);
+    check(JSON.stringify(priorsLegend) === JSON.stringify(resultsLegend), `Priors' legend is Results' (${JSON.stringify({ priorsLegend, resultsLegend })})`);
+    await checkPlurals(page, 'Priors');
     await shot(page, 'priors');
 
     await fixWrongClick(page, { url, api, templateId, annotations, photos, log });

@@ -35,11 +35,21 @@ export const fmt = (x, digits = 3) =>
   typeof x !== 'number' ? String(x) : Math.abs(x) >= 1e4 || (x !== 0 && Math.abs(x) < 1e-3)
     ? x.toExponential(digits - 1) : Number(x.toPrecision(digits)).toString();
 
-/** `plural(3, 'suspect click')`: "3 suspect clicks". */
-export const plural = (n, noun) => `${n} ${noun}${n === 1 ? '' : 's'}`;
+/** `x` in plain digits with `digits` significant ones, never in exponent notation: "15.8", "0.000631". */
+export function plain(x, digits = 3) {
+  if (!x) return '0';
+  const places = Math.min(100, Math.max(0, digits - 1 - Math.floor(Math.log10(Math.abs(x)))));
+  return x.toFixed(places).replace(/(\.\d*?)0+$/, '$1').replace(/\.$/, '');
+}
+
+/** `plural(3, 'suspect click')`: "3 suspect clicks"; `plural(1, 'vertex', 'vertices')`: "1 vertex". */
+export const plural = (n, noun, many = `${noun}s`) => `${n} ${n === 1 ? noun : many}`;
+
+/** A size in bytes as "512 bytes", "12.3 kB" or "4.56 MB". */
+export const fileSize = (n) => (n < 1e3 ? plural(n, 'byte') : n < 1e6 ? `${fmt(n / 1e3)} kB` : `${fmt(n / 1e6)} MB`);
 
 /** An annotation set in a list: "#3 cat (2 images, 20 clicks)". */
-export const setLabel = (s) => `#${s.id} ${s.name ?? ''} (${s.images} images, ${s.clicks} clicks)`;
+export const setLabel = (s) => `#${s.id} ${s.name ?? ''} (${plural(s.images, 'image')}, ${plural(s.clicks, 'click')})`;
 
 /** The query parameters of the page's hash (`#/view?a=1`). */
 export function hashParams() {

@@ -128,7 +128,7 @@ export async function mount(root) {
     const pairs = p ? p.pairs : [];
     const done = pairs.filter(complete).length;
     counter.className = done < MIN_PAIRS ? 'warn' : 'ok';
-    counter.textContent = p ? `${done} pairs${done < MIN_PAIRS ? ` — at least ${MIN_PAIRS} are needed` : ''}` : 'Add a photo to start.';
+    counter.textContent = p ? `${plural(done, 'pair')}${done < MIN_PAIRS ? ` — at least ${MIN_PAIRS} are needed` : ''}` : 'Add a photo to start.';
     const suspects = pairs.filter(isSuspect).length;
     if (suspects) counter.append(h('div', { class: 'warn', id: 'suspect-count' }, `${plural(suspects, 'suspect click')} (red rings): move or delete them`));
     if (p?.error) counter.append(h('div', { class: 'error' }, p.error));
@@ -278,7 +278,7 @@ export async function mount(root) {
     await listSets();
     render();
     saved.replaceChildren(h('p', { class: 'ok', id: 'saved-set', dataset: { set: String(set.id) } },
-      `Saved set #${set.id}: ${set.images} images, ${set.clicks} clicks. `,
+      `Saved set #${set.id}: ${plural(set.images, 'image')}, ${plural(set.clicks, 'click')}. `,
       h('a', { href: `#/jobs?template=${template.id}&set=${set.id}` }, 'Start a job')));
   }
   saveButton.addEventListener('click', () => guard(save));

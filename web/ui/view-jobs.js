@@ -4,7 +4,7 @@
 
 import { all, followEvents, get, post } from './api.js';
 import { lineChart } from './chart.js';
-import { fmt, guard, h, hashParams, options, setLabel, toast } from './dom.js';
+import { fmt, guard, h, hashParams, options, plural, setLabel, toast } from './dom.js';
 
 /**
  * The fit parameters of openapi.yaml's ParamsInput: name, `fauna fit`'s
@@ -18,6 +18,10 @@ const PARAMS = [
   ['tolerance', 0.001, 'tolerance', { min: 0 }], ['uniform_max', 2, 'uniform bound', {}],
 ];
 const FINAL = ['succeeded', 'failed', 'cancelled'];
+
+/** What a progress record's `stop_reason` means. */
+const STOP_REASONS = { converged: 'converged', max_iter: 'did not converge (iteration limit)' };
+const stopReason = (r) => STOP_REASONS[r] ?? r;
 
 /** A number of a progress record, or a dash when it has none (η, bound of unbounded fits; suspect clicks of older jobs). */
 const optional = (x) => (x === undefined || x === null ? '—' : fmt(x));
@@ -79,12 +83,24 @@ export async function mount(root) {
     await listJobs();
   }));
 
+  /** The job of the detail view as it shows it (`{id, status, done, total}`, from its events): its row in the list says the same. */
+  let shown = null;
+  function syncRow() {
+    // Not once the page has moved on to another job: what it last showed of this one may be old.
+    const row = shown && shown.id === hashParams().job && jobRows.querySelector(`tr[data-id="${shown.id}"]`);
+    if (!row) return;
+    row.cells[2].className = `status-${shown.status}`;
+    row.cells[2].textContent = shown.status;
+    row.cells[3].textContent = `${shown.done}/${shown.total}`;
+  }
+
   async function listJobs() {
     const jobs = (await all('/v1/jobs')).reverse();
     jobRows.replaceChildren(...jobs.map((j) => h('tr', {
-      class: `clickable${String(j.id) === hashParams().job ? ' selected' : ''}`,
+      class: `clickable${String(j.id) === hashParams().job ? ' selected' : ''}`, dataset: { id: String(j.id) },
       onclick: () => { location.hash = `#/jobs?job=${j.id}`; },
     }, h('td', {}, `#${j.id}`), h('td', {}, j.mode), h('td', { class: `status-${j.status}` }, j.status), h('td', {}, `${j.progress.steps_done}/${j.progress.steps_total}`))));
+    syncRow();
   }
 
   let following = null;
@@ -116,20 +132,29 @@ export async function mount(root) {
       status.className = `status-${job.status}`;
       detail.dataset.status = job.status;
       const total = job.progress.steps_total || job.params.steps;
-      bar.max = String(total);
-      bar.value = String(records.length);
       const last = records[records.length - 1];
-      step.textContent = last ? `η step ${last.step} of ${last.of} (η = ${optional(last.eta)}), ${last.iterations} iterations, ${fmt(last.seconds)} s` : 'waiting for the first η step…';
+      const done = last ? last.step : 0;
+      bar.max = String(total);
+      bar.value = String(done);
+      shown = { id: String(id), status: job.status, done, total };
+      syncRow();
+      // The job's own time once it has ended; until then its steps' time.
+      const ended = FINAL.includes(job.status) && job.started_at && job.finished_at;
+      const seconds = ended ? (Date.parse(job.finished_at) - Date.parse(job.started_at)) / 1000 : records.reduce((sum, r) => sum + r.seconds, 0);
+      const time = ended ? `the job took ${fmt(seconds)} s` : `${fmt(seconds)} s so far`;
+      step.textContent = last ? `η step ${last.step} of ${last.of} (η = ${optional(last.eta)}), ${plural(last.iterations, 'iteration')}, ${stopReason(last.stop_reason)}; ${time}` : 'waiting for the first η step…';
       error.textContent = job.error || '';
       cancel.disabled = FINAL.includes(job.status) || job.cancel_requested;
       results.hidden = job.status !== 'succeeded';
       const series = (name, color, f) => ({ name, color, values: records.map(f) });
-      lineChart(energy, 'energy (log₁₀)', [
+      lineChart(energy, 'energy (log scale)', [
         series('total', '#222', (r) => r.energy.total), series('deform', '#1e88e5', (r) => r.energy.deform),
         series('position', '#43a047', (r) => r.energy.position), series('stiffness', '#e53935', (r) => r.energy.stiffness),
       ], { log: true });
       lineChart(distortion, 'max distortion', [series('max', '#8e24aa', (r) => r.max_distortion), ...(records.some((r) => r.bound) ? [series('bound', '#999', (r) => r.bound ?? NaN)] : [])]);
-      table.replaceChildren(...records.map((r) => h('tr', {}, ...[r.step, optional(r.eta), r.iterations, r.stop_reason, fmt(r.energy.total), fmt(r.reprojection_rmse_px), fmt(r.max_distortion), optional(r.bound), r.flipped_tets, optional(r.suspect_clicks), fmt(r.stiffness.mean)].map((v) => h('td', {}, String(v))))));
+      table.replaceChildren(...records.map((r) => h('tr', {},
+        ...[r.step, optional(r.eta), r.iterations, stopReason(r.stop_reason), fmt(r.energy.total), fmt(r.reprojection_rmse_px), fmt(r.max_distortion), optional(r.bound), r.flipped_tets, optional(r.suspect_clicks), fmt(r.stiffness.mean)]
+          .map((v, k) => h('td', k === 3 && r.stop_reason === 'max_iter' ? { class: 'warn' } : {}, String(v))))));
     }
     update();
     followEvents(id, (name, data) => {

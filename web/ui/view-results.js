@@ -7,9 +7,9 @@
 // Annotate), downloads and "store as prior".
 
 import { all, download, get, getBytes, post, request } from './api.js';
-import { fmt, guard, h, hashParams, options, plural, toast } from './dom.js';
+import { fileSize, fmt, guard, h, hashParams, options, plural, toast } from './dom.js';
 import { parseGlb } from './glb.js';
-import { heatLegend } from './heat.js';
+import { heatColors, heatLegend } from './heat.js';
 import { PhotoView, project } from './photo.js';
 import { Viewer, clickPoint, tetEdges } from './viewer.js';
 
@@ -25,8 +25,8 @@ export async function mount(root) {
   root.append(h('div', { class: 'columns' }, side, h('div', { class: 'stage' }, h('div', {}, meshCaption, meshPane), h('div', {}, photoCaption, photoPane))));
   const viewer = new Viewer(meshPane);
   const photoView = new PhotoView(photoPane);
-  // The e2e test finds the clicks on the photo through this.
-  window.faunaResults = { photoView };
+  // The e2e test finds the clicks on the photo and the mesh's colours through this.
+  window.faunaResults = { photoView, viewer };
 
   async function showJob(id) {
     body.replaceChildren();
@@ -48,6 +48,8 @@ export async function mount(root) {
     ]);
     const edges = tetEdges(tetmesh.tets);
     const max = rest.stiffness.reduce((a, b) => Math.max(a, b), 0);
+    // Coloured here, as Priors does, so that the mesh and the legend agree.
+    const colors = heatColors(rest.stiffness);
     const tabs = h('div', { class: 'tabs', id: 'result-images' });
     const showTets = h('input', { type: 'checkbox', id: 'toggle-tets' });
     const showGhost = h('input', { type: 'checkbox', id: 'toggle-ghost' });
@@ -74,17 +76,17 @@ export async function mount(root) {
     const proposed = job.mode === 'proposed';
     body.append(
       h('div', { class: 'panel' },
-        h('div', { class: 'caption' }, `mode ${job.mode}, solver ${job.solver}, ${tetmesh.tets.length} tets, attempt ${index.attempt}`),
+        h('div', { class: 'caption' }, `mode ${job.mode}, solver ${job.solver}, ${plural(tetmesh.tets.length, 'tet')}, attempt ${index.attempt}`),
         tabs, rmse, suspects, legend,
         h('div', {}, h('label', {}, showTets, 'tets'), h('label', {}, showGhost, 'template ghost'), h('label', {}, atRest, 'stiffness on the template'), h('label', {}, onPhoto, 'fitted mesh on the photo')),
         h('p', {}, fixSuspects, ' ', h('span', { class: 'caption' }, 'opens the set in Annotate; saving there makes a new set'))),
       h('div', { class: 'panel' }, h('h3', {}, 'Downloads'),
-        h('div', { id: 'downloads' }, ...index.files.map((f) => h('button', { onclick: () => guard(() => download(`${base}/${f.name}`, f.name)), title: `${f.bytes} bytes` }, f.name), ' '))),
+        h('div', { id: 'downloads' }, ...index.files.map((f) => h('button', { onclick: () => guard(() => download(`${base}/${f.name}`, f.name)) }, `${f.name} (${fileSize(f.bytes)})`), ' '))),
       h('div', { class: 'panel' }, h('h3', {}, 'Store as prior'),
         proposed ? h('div', {}, species, ' ', priorName, ' ', storePrior, priorResult) : h('p', { class: 'muted' }, 'Only a proposed job learns a stiffness prior.')));
 
     viewer.set('ghost', ghost, { color: [0.6, 0.6, 0.6], alpha: 0.25, visible: false });
-    viewer.set('rest', rest, { visible: false });
+    viewer.set('rest', { ...rest, colors }, { visible: false });
     let framed = false;
     /** The image shown: its fitted surface over the photo. */
     let surface = null;
@@ -97,7 +99,7 @@ export async function mount(root) {
         getBytes(`${base}/${encodeURIComponent(camera.id)}.glb`).then(parseGlb),
         get(`${base}/${encodeURIComponent(camera.id)}.tets.json`),
       ]);
-      viewer.set('deformed', deformed, { visible: !atRest.checked });
+      viewer.set('deformed', { ...deformed, colors }, { visible: !atRest.checked });
       viewer.set('tets', { positions: Float32Array.from(tets.vertices.flat()), indices: edges }, { lines: true, color: [0.15, 0.2, 0.3], visible: showTets.checked });
       if (!framed) { viewer.frame('deformed'); framed = true; }
       meshCaption.textContent = `${camera.id}: the fitted mesh coloured by stiffness`;

@@ -2,7 +2,7 @@
 // one in 3D with its tet count and prepare report.
 
 import { all, get, getBytes, remove, request } from './api.js';
-import { fmt, guard, h, hashParams, toast } from './dom.js';
+import { fmt, guard, h, hashParams, plural, toast } from './dom.js';
 import { parseGlb } from './glb.js';
 import { Viewer } from './viewer.js';
 
@@ -28,7 +28,7 @@ export async function mount(root) {
     await guard(async () => {
       try {
         const t = await (await request('POST', '/v1/templates', { body: form })).json();
-        status.textContent = `Template ${t.id}: ${t.tets} tets.`;
+        status.textContent = `Template ${t.id}: ${plural(t.tets, 'tet')}.`;
         status.dataset.uploaded = String(t.id);
         toast(`Uploaded template ${t.id}`);
         await refresh(false);
@@ -71,8 +71,8 @@ export async function mount(root) {
       h('table', {}, h('tbody', {},
         ...[
           ['species', t.species ?? '—'],
-          ['surface', `${t.surface_vertices} vertices, ${t.surface_faces} faces`],
-          ['tet mesh', `${t.tets} tets, ${t.tet_vertices} vertices (target ${t.target_tets})`],
+          ['surface', `${plural(t.surface_vertices, 'vertex', 'vertices')}, ${plural(t.surface_faces, 'face')}`],
+          ['tet mesh', `${plural(t.tets, 'tet')}, ${plural(t.tet_vertices, 'vertex', 'vertices')} (target ${t.target_tets})`],
           ['max rest condition', fmt(r.max_rest_condition)],
           ['embedding affine error', fmt(r.embedding_affine_error)],
           ['warnings', r.warnings.length ? r.warnings.join('; ') : 'none'],
@@ -95,7 +95,7 @@ export async function mount(root) {
     list.replaceChildren(...templates.map((t) => h('tr', {
       class: 'clickable', dataset: { id: String(t.id) },
       onclick: () => { location.hash = `#/templates?template=${t.id}`; },
-    }, h('td', {}, `#${t.id}`), h('td', {}, t.name), h('td', {}, t.species ?? ''), h('td', {}, `${t.tets} tets`))));
+    }, h('td', {}, `#${t.id}`), h('td', {}, t.name), h('td', {}, t.species ?? ''), h('td', {}, plural(t.tets, 'tet')))));
     const selected = hashParams().template || templates[templates.length - 1]?.id;
     if (selected && showSelected) await guard(() => show(selected));
   }

@@ -2,6 +2,7 @@
 //! binary, `index.html` at `/` and the rest under `/ui/`.
 
 use super::Path;
+use crate::fit::output::{COOL_WARM, STIFFNESS_FLOOR};
 use crate::service::error::{ApiError, ApiResult};
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
@@ -39,6 +40,14 @@ const FILES: [(&str, &str, &[u8]); 15] = [
     web_file!("view-priors.js", JS),
 ];
 
+/// The module made here rather than kept in `web/ui/`: the stiffness map's
+/// sRGB stops and floor, so that the browser colours as the server does.
+const HEAT_STOPS: &str = "heat-stops.js";
+
+fn heat_stops() -> String {
+    format!("export const STOPS = {COOL_WARM:?};\nexport const FLOOR = {STIFFNESS_FLOOR:?};\n")
+}
+
 const INDEX: &[u8] = include_bytes!("../../../web/index.html");
 
 fn static_file(bytes: &'static [u8], content_type: &'static str) -> Response {
@@ -50,6 +59,9 @@ pub async fn index() -> Response {
 }
 
 pub async fn asset(Path(name): Path<String>) -> ApiResult<Response> {
+    if name == HEAT_STOPS {
+        return Ok(([(header::CONTENT_TYPE, JS)], heat_stops()).into_response());
+    }
     FILES
         .iter()
         .find(|(file, _, _)| *file == name)
@@ -65,7 +77,7 @@ pub async fn asset(Path(name): Path<String>) -> ApiResult<Response> {
 
 #[cfg(test)]
 mod tests {
-    use super::FILES;
+    use super::{heat_stops, COOL_WARM, FILES, STIFFNESS_FLOOR};
 
     #[test]
     fn every_file_of_web_ui_is_served() {
@@ -78,5 +90,18 @@ mod tests {
         let mut served: Vec<String> = FILES.iter().map(|f| f.0.to_string()).collect();
         served.sort();
         assert_eq!(on_disk, served);
+    }
+
+    #[test]
+    fn heat_stops_is_a_module_of_the_servers_colour_map() {
+        let module = heat_stops();
+        let (stops, floor) = module
+            .strip_prefix("export const STOPS = ")
+            .and_then(|m| m.strip_suffix(";\n"))
+            .and_then(|m| m.split_once(";\nexport const FLOOR = "))
+            .unwrap();
+        let stops: Vec<[u8; 3]> = serde_json::from_str(stops).unwrap();
+        assert_eq!(stops, COOL_WARM);
+        assert_eq!(floor.parse::<f64>().unwrap(), STIFFNESS_FLOOR);
     }
 }
