@@ -28,8 +28,14 @@ pub fn fauna(args: &[&str]) -> Output {
 /// Starts `fauna` with `args` and returns the child and the first line it
 /// prints (trimmed), read before this returns.
 pub fn spawn_fauna<S: AsRef<OsStr>>(args: &[S], stderr: Stdio) -> (Child, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_fauna"))
-        .args(args)
+    let mut command = Command::new(env!("CARGO_BIN_EXE_fauna"));
+    command.args(args);
+    spawn_command(command, stderr)
+}
+
+/// Starts `command` and returns the child and the first line it prints.
+pub fn spawn_command(mut command: Command, stderr: Stdio) -> (Child, String) {
+    let mut child = command
         .stdout(Stdio::piped())
         .stderr(stderr)
         .spawn()

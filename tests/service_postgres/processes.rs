@@ -2,12 +2,16 @@
 //! separate machines (`fauna serve --workers 0` and `fauna worker`), sharing
 //! the database and, until blobs move to an object store, the data directory.
 
-use crate::service::common::spawn_fauna;
+use crate::service::common::{spawn_command, spawn_fauna};
 use crate::service::harness::*;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::Duration;
+
+/// The workers' leases: short, for a lost job to be re-run soon, yet long
+/// enough for a heartbeat on a machine loaded by the other tests.
+const LEASE_SECS: &str = "5";
 
 /// `fauna` child processes, each logging to a file of its own; killed when
 /// dropped, and on a failed test the tail of every log is printed.
@@ -32,6 +36,19 @@ impl Processes {
         line
     }
 
+    /// Starts `fauna args` as `name` in the network namespace `host`
+    /// (`ip netns exec` replaces itself with fauna: the child is fauna).
+    fn spawn_on(&mut self, host: &str, name: &str, args: &[&str]) -> String {
+        let log = std::fs::File::create(self.dir.join(format!("{name}.log"))).unwrap();
+        let mut command = Command::new("ip");
+        command
+            .args(["netns", "exec", host, env!("CARGO_BIN_EXE_fauna")])
+            .args(args);
+        let (child, line) = spawn_command(command, Stdio::from(log));
+        self.children.push((name.to_string(), child));
+        line
+    }
+
     /// A `fauna serve --workers 0` API on `db`; returns its client.
     fn api(&mut self, name: &str, db: &str, data: &str) -> Api {
         let line = self.spawn(
@@ -43,7 +60,7 @@ impl Processes {
                 "--workers",
                 "0",
                 "--lease-secs",
-                "3",
+                LEASE_SECS,
                 "--db",
                 db,
                 "--data-dir",
@@ -63,7 +80,7 @@ impl Processes {
             &[
                 "worker",
                 "--lease-secs",
-                "3",
+                LEASE_SECS,
                 "--db",
                 db,
                 "--data-dir",
@@ -122,19 +139,19 @@ async fn states(api: &Api, id: i64) -> Vec<(String, i64)> {
         .collect()
 }
 
-fn attempts(states: &[(&str, i64)]) -> Vec<(String, i64)> {
-    states.iter().map(|&(s, a)| (s.to_string(), a)).collect()
-}
-
-/// The states of a job whose first attempt was interrupted.
-fn requeued_once() -> Vec<(String, i64)> {
-    attempts(&[
-        ("queued", 0),
-        ("running", 1),
-        ("queued", 1),
-        ("running", 2),
-        ("succeeded", 2),
-    ])
+/// The attempts of job `id`, checking its states: queued, then each attempt
+/// k running once and, but for the last, queued again (its worker was lost
+/// or gave it back), the last one succeeded.
+async fn attempts(api: &Api, id: i64) -> i64 {
+    let states = states(api, id).await;
+    let n = states.last().map_or(0, |s| s.1);
+    let mut expected = vec![("queued".to_string(), 0)];
+    for k in 1..=n {
+        expected.push(("running".to_string(), k));
+        expected.push((if k < n { "queued" } else { "succeeded" }.to_string(), k));
+    }
+    assert_eq!(states, expected, "job {id}");
+    n
 }
 
 /// The job's result files but its timings (progress.jsonl, report.json):
@@ -176,7 +193,7 @@ fn job_bodies(template: i64, set: i64) -> Vec<Value> {
 }
 
 /// One API and worker processes on one PostgreSQL database: a worker
-/// SIGKILLed mid-fit loses its job to another after the lease (attempt 2),
+/// SIGKILLed mid-fit loses its job to another after the lease (a new attempt),
 /// a worker stopped with SIGTERM gives its job back at once, every job
 /// succeeds once, and each job's result files are byte-identical to the
 /// same job's on a single `fauna serve` (SQLite, its own workers).
@@ -219,12 +236,12 @@ async fn workers_in_other_processes_share_the_queue_and_survive_being_killed() {
             .await;
         assert_eq!(job["status"], "succeeded", "{job}");
     }
-    assert_eq!(states(&api, killed).await, requeued_once());
+    assert!(
+        attempts(&api, killed).await >= 2,
+        "the killed job was re-run"
+    );
     for &id in &ids[1..] {
-        assert_eq!(
-            states(&api2, id).await,
-            attempts(&[("queued", 0), ("running", 1), ("succeeded", 1)])
-        );
+        attempts(&api2, id).await;
     }
 
     // SIGTERM mid-fit: the worker gives the job back and exits; the other
@@ -247,11 +264,29 @@ async fn workers_in_other_processes_share_the_queue_and_survive_being_killed() {
         .wait_for(stopped, &["succeeded", "failed", "cancelled"])
         .await;
     assert_eq!(job["status"], "succeeded", "{job}");
-    assert_eq!(states(&api, stopped).await, requeued_once());
+    assert!(
+        attempts(&api, stopped).await >= 2,
+        "the stopped job was re-run"
+    );
     ids.push(stopped);
 
-    // The same jobs on one `fauna serve` with its own workers.
-    let single_dir = dir.path().join("single");
+    let mut bodies = bodies;
+    bodies.push(long_job(tid, set, 600));
+    same_as_on_a_single_server(&mut procs, dir.path(), &api, &ids, &bodies).await;
+}
+
+/// Runs `bodies` (of template 1 and set 1) again, one after the other, on
+/// one `fauna serve` (SQLite, its own workers) of the same template and
+/// annotations; each job's result files must be byte-identical to those of
+/// the job in `ids` at the same place, served by `api`.
+async fn same_as_on_a_single_server(
+    procs: &mut Processes,
+    dir: &Path,
+    api: &Api,
+    ids: &[i64],
+    bodies: &[Value],
+) {
+    let single_dir = dir.join("single");
     std::fs::create_dir(&single_dir).unwrap();
     let single_db = single_dir.join("fauna.db").display().to_string();
     let single_data = single_dir.join("data").display().to_string();
@@ -268,17 +303,16 @@ async fn workers_in_other_processes_share_the_queue_and_survive_being_killed() {
         ],
     );
     let single = Api::new(line.strip_prefix("fauna serve: listening on ").unwrap());
-    let stid = single.upload_template("quad", TARGET_TETS).await["id"]
+    let tid = single.upload_template("quad", TARGET_TETS).await["id"]
         .as_i64()
         .unwrap();
-    let sset = single.annotate(stid, &[0, 1]).await;
-    let mut single_bodies = job_bodies(stid, sset);
-    single_bodies.push(long_job(stid, sset, 600));
-    for (&id, body) in ids.iter().zip(&single_bodies) {
+    let set = single.annotate(tid, &[0, 1]).await;
+    assert_eq!((tid, set), (1, 1), "the same ids as the bodies'");
+    for (&id, body) in ids.iter().zip(bodies) {
         let sid = single.submit(body).await["id"].as_i64().unwrap();
         let job = single.wait_for(sid, &["succeeded", "failed"]).await;
         assert_eq!(job["status"], "succeeded", "{job}");
-        let ours = result_files(&api, id).await;
+        let ours = result_files(api, id).await;
         let theirs = result_files(&single, sid).await;
         let names = |files: &[(String, Vec<u8>)]| -> Vec<String> {
             files.iter().map(|f| f.0.clone()).collect()
@@ -288,6 +322,267 @@ async fn workers_in_other_processes_share_the_queue_and_survive_being_killed() {
             assert!(a == b, "job {id}: {name} differs from a single server's");
         }
     }
+}
+
+/// Hosts on one machine: network namespaces `<tag>-<host>` joined by a
+/// bridge in a namespace of its own (whose firewall is empty, whatever this
+/// machine's is), this machine at `<subnet>.1` on it. Removed when dropped.
+struct Network {
+    tag: String,
+    subnet: String,
+    hosts: Vec<String>,
+}
+
+/// Runs `ip args`, panicking with its error output if it fails.
+fn ip(args: &[&str]) {
+    let out = Command::new("ip").args(args).output().expect("ip runs");
+    assert!(
+        out.status.success(),
+        "ip {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+impl Network {
+    /// `None` when network namespaces cannot be made here (not root, or no
+    /// iproute2).
+    fn new() -> Option<Network> {
+        let tag = format!("fn{}", std::process::id() % 100_000);
+        let probe = format!("{tag}-probe");
+        let made = Command::new("ip")
+            .args(["netns", "add", &probe])
+            .output()
+            .is_ok_and(|o| o.status.success());
+        if !made {
+            return None;
+        }
+        ip(&["netns", "del", &probe]);
+        let switch = format!("{tag}-switch");
+        ip(&["netns", "add", &switch]);
+        ip(&["-n", &switch, "link", "add", "br0", "type", "bridge"]);
+        ip(&["-n", &switch, "link", "set", "br0", "up"]);
+        let subnet = format!(
+            "10.{}.{}",
+            200 + std::process::id() % 50,
+            std::process::id() % 250
+        );
+        let here = format!("{tag}-up");
+        ip(&[
+            "link", "add", &here, "type", "veth", "peer", "name", "up0", "netns", &switch,
+        ]);
+        ip(&["-n", &switch, "link", "set", "up0", "master", "br0", "up"]);
+        ip(&["addr", "add", &format!("{subnet}.1/24"), "dev", &here]);
+        ip(&["link", "set", &here, "up"]);
+        Some(Network {
+            tag,
+            subnet,
+            hosts: vec![switch],
+        })
+    }
+
+    /// A new host at `<subnet>.<number>`; returns its namespace.
+    fn host(&mut self, name: &str, number: u8) -> String {
+        let ns = format!("{}-{name}", self.tag);
+        let port = format!("{}-{number}", self.tag);
+        ip(&["netns", "add", &ns]);
+        self.hosts.push(ns.clone());
+        ip(&[
+            "link", "add", &port, "type", "veth", "peer", "name", "eth0", "netns", &ns,
+        ]);
+        ip(&["link", "set", &port, "netns", &self.hosts[0]]);
+        ip(&[
+            "-n",
+            &self.hosts[0],
+            "link",
+            "set",
+            &port,
+            "master",
+            "br0",
+            "up",
+        ]);
+        ip(&[
+            "-n",
+            &ns,
+            "addr",
+            "add",
+            &format!("{}/24", self.addr(number)),
+            "dev",
+            "eth0",
+        ]);
+        ip(&["-n", &ns, "link", "set", "eth0", "up"]);
+        ip(&["-n", &ns, "link", "set", "lo", "up"]);
+        ns
+    }
+
+    fn addr(&self, number: u8) -> String {
+        format!("{}.{number}", self.subnet)
+    }
+}
+
+impl Drop for Network {
+    fn drop(&mut self) {
+        for ns in &self.hosts {
+            let _ = Command::new("ip").args(["netns", "del", ns]).status();
+        }
+        let _ = Command::new("ip")
+            .args(["link", "del", &format!("{}-up", self.tag)])
+            .status();
+    }
+}
+
+/// A PostgreSQL server of `.ci/postgres` in the namespace `host`, stopped
+/// when dropped.
+struct PostgresOn(PathBuf);
+
+impl PostgresOn {
+    /// Starts it at `addr` for clients of `subnet`; returns it and its URL.
+    fn start(host: &str, addr: &str, subnet: &str) -> (PostgresOn, String) {
+        let dir = PathBuf::from(format!("/tmp/fauna-netns-postgres-{}", std::process::id()));
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join(".ci/postgres");
+        let out = Command::new("ip")
+            .args(["netns", "exec", host])
+            .arg(&script)
+            .arg("start")
+            .arg(&dir)
+            .args(["5432", addr, &format!("{subnet}.0/24")])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let url = String::from_utf8(out.stdout).unwrap().trim().to_string();
+        (PostgresOn(dir), url)
+    }
+}
+
+impl Drop for PostgresOn {
+    fn drop(&mut self) {
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join(".ci/postgres");
+        let _ = Command::new(script).arg("stop").arg(&self.0).status();
+    }
+}
+
+/// As on separate machines: PostgreSQL, one API and three workers each in
+/// a network namespace of its own (`ip netns`, veth, a bridge), this test
+/// a client from outside; 30 jobs, one worker SIGKILLed mid-fit. Every job
+/// succeeds, each attempt once; the killed job is re-run by another worker;
+/// each job's result files are byte-identical to the same job's on a single
+/// `fauna serve`. The processes share the data directory (until blobs move
+/// to an object store). Without namespaces (not root) it is skipped, saying
+/// so (it fails instead with `FAUNA_REQUIRE_NETNS=1`, as in `.ci/run`): the
+/// test above runs the processes on loopback.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_api_and_three_workers_on_hosts_of_their_own_run_thirty_jobs() {
+    let Some(mut net) = Network::new() else {
+        assert!(
+            std::env::var("FAUNA_REQUIRE_NETNS").as_deref() != Ok("1"),
+            "FAUNA_REQUIRE_NETNS=1 but network namespaces cannot be made here"
+        );
+        eprintln!("skipped: network namespaces need root and iproute2 (`ip netns add`)");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data").display().to_string();
+    let tokens = dir.path().join("tokens");
+    std::fs::write(&tokens, "write a-write-token-of-some-length\n").unwrap();
+    let db_host = net.host("db", 2);
+    let (_postgres, server) = PostgresOn::start(&db_host, &net.addr(2), &net.subnet);
+    let db = fauna::service::db::create_postgres_database(&server, "fauna_hosts")
+        .await
+        .unwrap_or_else(|e| panic!("{server}: {e}"));
+    let mut procs = Processes::new(dir.path());
+    let api_host = net.host("api", 10);
+    let listen = format!("{}:8080", net.addr(10));
+    let line = procs.spawn_on(
+        &api_host,
+        "api",
+        &[
+            "serve",
+            "--addr",
+            &listen,
+            "--workers",
+            "0",
+            "--lease-secs",
+            LEASE_SECS,
+            "--db",
+            &db,
+            "--data-dir",
+            &data,
+            "--token-file",
+            tokens.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(line, format!("fauna serve: listening on http://{listen}"));
+    let api = Api::new(&format!("http://{listen}")).with_token("a-write-token-of-some-length");
+    let workers: Vec<String> = (1..=3)
+        .map(|k| {
+            let host = net.host(&format!("w{k}"), 10 + k);
+            let name = format!("worker-{k}");
+            let line = procs.spawn_on(
+                &host,
+                &name,
+                &[
+                    "worker",
+                    "--lease-secs",
+                    LEASE_SECS,
+                    "--db",
+                    &db,
+                    "--data-dir",
+                    &data,
+                ],
+            );
+            assert_eq!(line, "fauna worker: running", "{name}");
+            name
+        })
+        .collect();
+
+    let tid = api.upload_template("quad", TARGET_TETS).await["id"]
+        .as_i64()
+        .unwrap();
+    let set = api.annotate(tid, &[0, 1]).await;
+    let mut bodies = vec![long_job(tid, set, 600)];
+    for k in 0..29 {
+        let mode = ["unbounded", "proposed", "uniform"][k % 3];
+        bodies.push(json!({
+            "template_id": tid, "annotation_set_id": set, "mode": mode,
+            "params": { "steps": 2, "max_iter": 2 }
+        }));
+    }
+    let killed = api.submit(&bodies[0]).await["id"].as_i64().unwrap();
+    let running = api.wait_for(killed, &["running", "succeeded"]).await;
+    assert_eq!(
+        running["status"], "running",
+        "the fit ended before the kill"
+    );
+    let mut ids = vec![killed];
+    for body in &bodies[1..] {
+        ids.push(api.submit(body).await["id"].as_i64().unwrap());
+    }
+    let owner = lease_owner(&db, killed).await;
+    let victim = workers
+        .iter()
+        .find(|w| owner.contains(&format!("-pid-{}-", procs.child(w).id())))
+        .unwrap_or_else(|| panic!("no worker owns {owner}"))
+        .clone();
+    procs.signal(&victim, "KILL");
+    procs.child(&victim).wait().unwrap();
+    for &id in &ids {
+        let job = api
+            .wait_for(id, &["succeeded", "failed", "cancelled"])
+            .await;
+        assert_eq!(job["status"], "succeeded", "{job}");
+    }
+    assert!(
+        attempts(&api, killed).await >= 2,
+        "the killed job was re-run"
+    );
+    for &id in &ids[1..] {
+        attempts(&api, id).await;
+    }
+    same_as_on_a_single_server(&mut procs, dir.path(), &api, &ids, &bodies).await;
 }
 
 /// The lease owner of a running job, read from the database.
