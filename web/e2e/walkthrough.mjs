@@ -7,7 +7,9 @@
 // Annotate lays over a photo follows a moved click, and Results lays each
 // image's fitted mesh over its photo; the charts, progress and times of a
 // job, the stiffness legend of Results and Priors, counts and sizes in
-// words. Any console error or page error fails it.
+// words; forms that check themselves before sending (mode `prior` without a
+// prior, a prior without a species) and a server error shown in words. Any
+// console error or page error fails it.
 // Used by run.mjs (the test) and screenshots.mjs (docs/screenshots/).
 
 import { chromium } from 'playwright-core';
@@ -289,6 +291,14 @@ async function checkCharts(page) {
   return layouts.map((l) => `${l.id} ${l.labels.join('/')}`).join(', ');
 }
 
+/** Counts the page's requests `method path` from now on: `count()` is how many so far, `stop()` stops counting. */
+function countRequests(page, method, path) {
+  let n = 0;
+  const seen = (r) => { if (r.method() === method && new URL(r.url()).pathname === path) n += 1; };
+  page.on('request', seen);
+  return { count: () => n, stop: () => page.off('request', seen) };
+}
+
 /** Presses "Start job": the body the page sent and the job the server queued. */
 async function startJob(page) {
   const [response] = await Promise.all([
@@ -365,7 +375,7 @@ const suspectCount = (n) => `${n} suspect click${n === 1 ? '' : 's'}`;
  * clicks" opens the set in Annotate with it marked; deleting it and saving
  * makes a new set with one click fewer, the old one unchanged.
  */
-async function fixWrongClick(page, { url, api, templateId, annotations, photos, log }) {
+async function fixWrongClick(page, { url, api, templateId, annotations, photos, expected, log }) {
   const wrong = structuredClone(annotations);
   const image = wrong.images[0];
   const centre = ['x', 'y'].map((a) => image.clicks.reduce((sum, c) => sum + c[a], 0) / image.clicks.length);
@@ -411,6 +421,23 @@ async function fixWrongClick(page, { url, api, templateId, annotations, photos, 
   const far = (i) => suspects.every((v) => Math.hypot(rings[i].x - rings[v.index].x, rings[i].y - rings[v.index].y) > 45);
   const good = verdicts.findIndex((v, i) => !v.suspect && far(i));
   check(good >= 0 && rings[good].red === 0, `a trusted click has no red ring (${JSON.stringify(rings[good])})`);
+
+  // A second prior under the first one's name: the server's 409, shown in its words, its code only in the tooltip.
+  expected.push(409);
+  await page.fill('#prior-name', 'e2e');
+  const [refused] = await Promise.all([
+    page.waitForResponse((r) => r.request().method() === 'POST' && new URL(r.url()).pathname === '/v1/priors'),
+    page.click('#store-prior'),
+  ]);
+  const { error } = await refused.json();
+  const shown = page.locator(`.toast.error[title="409 ${error.code}"]`);
+  await shown.waitFor();
+  const said = await shown.textContent();
+  check(refused.status() === 409 && said === error.message && !said.includes('409') && !said.includes(error.code), `the refusal is shown in words (${said})`);
+  check(!expected.length, 'the store was refused with 409');
+  check(!(await page.isDisabled('#store-prior')), 'a refused store leaves the button usable');
+  await shown.click();
+  log(`robust: a second prior named e2e: "${said}"`);
 
   log('robust: fix it in Annotate and save a new set');
   await page.click('#fix-suspects');
@@ -578,12 +605,22 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     await page.click('#save-result a');
     // The jobs view offers the new set.
     await page.waitForFunction((id) => document.querySelector('#job-set')?.value === id, setId);
+    // Mode `prior` with no prior chosen: a note next to the field and no request; once valid, Start starts.
+    const jobPosts = countRequests(page, 'POST', '/v1/jobs');
+    await page.selectOption('#job-mode', 'prior');
+    await page.click('#start-job');
+    const priorNote = await page.textContent('#job-prior-note');
+    check(priorNote.startsWith('Mode prior needs a prior') && (await page.getAttribute('#job-prior', 'aria-invalid')) === 'true', `mode prior without a prior says so next to the field (${priorNote})`);
     await page.selectOption('#job-mode', 'proposed');
+    check((await page.textContent('#job-prior-note')) === '', 'the note goes once the mode needs no prior');
     await page.fill('#param-steps', '3');
     await page.fill('#param-max_iter', '3');
     check(await page.isChecked('#param-robust'), 'robust clicks are on by default');
     await page.evaluate(WATCH_PROGRESS);
     const { sent, job } = await startJob(page);
+    check(jobPosts.count() === 1, `only the valid form sent a request (${jobPosts.count()} POST /v1/jobs)`);
+    jobPosts.stop();
+    log(`jobs: mode prior without a prior: "${priorNote}", no request`);
     check(sent.params.robust === true, `the form sent params.robust (${JSON.stringify(sent.params)})`);
     check((await api(`/v1/jobs/${job.id}`)).params.robust === true, 'the job is robust');
     await page.waitForSelector('#job-detail[data-status="succeeded"]', { timeout: 60000 });
@@ -658,10 +695,23 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     await shot(page, 'results');
     await page.uncheck('#toggle-tets');
     await page.uncheck('#toggle-ghost');
-    await page.fill('#prior-species', 'synthcat');
+    // Store as prior: the species comes from the template; without one, a note and no request;
+    // a double click stores it once, and the button says so.
+    check((await page.inputValue('#prior-species')) === 'synthcat', 'the species is prefilled from the template');
+    const priorPosts = countRequests(page, 'POST', '/v1/priors');
+    await page.fill('#prior-species', ' ');
     await page.fill('#prior-name', 'e2e');
     await page.click('#store-prior');
+    const speciesNote = await page.textContent('#prior-species-note');
+    check(speciesNote === 'Say which species this prior is for.' && (await page.getAttribute('#prior-species', 'aria-invalid')) === 'true', `an empty species says so next to the field (${speciesNote})`);
+    await page.fill('#prior-species', 'synthcat');
+    await page.dblclick('#store-prior');
     await page.waitForSelector('#stored-prior');
+    check((await page.textContent('#prior-species-note')) === '', 'the note goes once the species is given');
+    check(await page.isDisabled('#store-prior') && (await page.textContent('#store-prior')) === 'Stored', 'the button is disabled and says stored');
+    check(priorPosts.count() === 1, `a double click stored the prior once, the empty species sent nothing (${priorPosts.count()} POST /v1/priors)`);
+    priorPosts.stop();
+    log(`results: an empty species: "${speciesNote}", no request; a double click stored one prior`);
 
     log('priors: list and inspect');
     await page.click('#prior-result a');
@@ -673,7 +723,7 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     await checkPlurals(page, 'Priors');
     await shot(page, 'priors');
 
-    await fixWrongClick(page, { url, api, templateId, annotations, photos, log });
+    await fixWrongClick(page, { url, api, templateId, annotations, photos, expected, log });
   } catch (e) {
     // A picture of the page as it failed, when asked for.
     if (process.env.FAUNA_E2E_FAILURE_SCREENSHOT) await page.screenshot({ path: process.env.FAUNA_E2E_FAILURE_SCREENSHOT });

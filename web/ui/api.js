@@ -9,13 +9,12 @@ export function setToken(value) {
   else sessionStorage.removeItem(TOKEN_KEY);
 }
 
-/** A non-2xx answer: `{error: {code, message, details}}`; `reason` is the server's message alone, in words. */
+/** A non-2xx answer: `{error: {code, message, details}}`; its `message` is the server's, in words. */
 export class ApiError extends Error {
   constructor(status, error) {
-    super(`${status} ${error.code}: ${error.message}`);
+    super(error.message);
     this.status = status;
     this.code = error.code;
-    this.reason = error.message;
     this.details = error.details;
   }
 }

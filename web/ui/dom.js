@@ -14,21 +14,35 @@ export function h(tag, attrs = {}, ...children) {
   return el;
 }
 
-/** A message in the corner; errors stay until clicked. */
-export function toast(message, kind = 'info') {
-  const el = h('div', { class: `toast ${kind}`, onclick: () => el.remove() }, String(message));
+/** A message in the corner, with `title` as its tooltip; errors stay until clicked. */
+export function toast(message, kind = 'info', title = undefined) {
+  const el = h('div', { class: `toast ${kind}`, title, onclick: () => el.remove() }, String(message));
   document.getElementById('toasts').append(el);
   if (kind !== 'error') setTimeout(() => el.remove(), 4000);
 }
+
+/** A failure as an error toast: the server's sentence, its status and code (an ApiError's) only in the tooltip. */
+export const toastError = (e) => toast(e.message || e, 'error', e.code && `${e.status} ${e.code}`);
 
 /** Runs `work`, showing its error as a toast. */
 export async function guard(work) {
   try {
     return await work();
   } catch (e) {
-    toast(e.message || e, 'error');
+    toastError(e);
     return undefined;
   }
+}
+
+/**
+ * A form field's inline message, `note` (an element next to it): shows
+ * `message` and marks `field` invalid, or with '' clears both; whether the
+ * field is valid.
+ */
+export function fieldNote(field, note, message) {
+  note.textContent = message;
+  field.setAttribute('aria-invalid', String(Boolean(message)));
+  return !message;
 }
 
 export const fmt = (x, digits = 3) =>

@@ -4,7 +4,7 @@
 // own parameters' changes; the router only switches views.
 
 import { setToken, token } from './api.js';
-import { hashParams, toast } from './dom.js';
+import { hashParams, toastError } from './dom.js';
 
 const VIEWS = {
   templates: () => import('./view-templates.js'),
@@ -32,7 +32,7 @@ async function route() {
   try {
     unmount = (await module.mount(root, hashParams())) || null;
   } catch (e) {
-    toast(e.message || e, 'error');
+    toastError(e);
     if (e.status === 401) input.focus();
   }
 }

@@ -46,7 +46,7 @@ function decodeSurface({ vertices, positions }) {
 function inWords(e, pairs, all) {
   if (!(e instanceof ApiError)) return e instanceof TypeError ? 'the server could not be reached' : e.message || String(e);
   const issue = e.details?.issues?.[0];
-  if (!issue) return e.reason;
+  if (!issue) return e.message;
   const at = Number.isInteger(issue.click) ? `pair ${all.indexOf(pairs[issue.click]) + 1}: ` : '';
   return `${at}${issue.message}`;
 }

@@ -4,7 +4,7 @@
 
 import { all, followEvents, get, post } from './api.js';
 import { lineChart } from './chart.js';
-import { fmt, guard, h, hashParams, options, plural, setLabel, toast } from './dom.js';
+import { fieldNote, fmt, guard, h, hashParams, options, plural, setLabel, toast } from './dom.js';
 
 /**
  * The fit parameters of openapi.yaml's ParamsInput: name, `fauna fit`'s
@@ -35,6 +35,7 @@ export async function mount(root) {
   const solver = h('select', { id: 'job-solver' });
   options(solver, [['', 'server default (admm)'], ['admm', 'admm'], ['sdp', 'sdp']], '');
   const prior = h('select', { id: 'job-prior' });
+  const priorNote = h('div', { class: 'error', id: 'job-prior-note' });
   const inputs = Object.fromEntries(PARAMS.map(([name, value, , limits]) => [name, h('input', { id: `param-${name}`, type: 'number', step: 'any', ...limits, value: String(value), style: 'width:80px' })]));
   const squarePixels = h('input', { type: 'checkbox', id: 'param-square_pixels' });
   const robust = h('input', { type: 'checkbox', id: 'param-robust', checked: true });
@@ -46,7 +47,7 @@ export async function mount(root) {
       h('h2', {}, 'Jobs'),
       h('div', { class: 'panel' },
         h('label', {}, 'Template', templateSelect), h('label', {}, 'Annotation set', setSelect),
-        h('label', {}, 'Mode', mode), h('label', {}, 'Solver', solver), h('label', {}, 'Prior', prior),
+        h('label', {}, 'Mode', mode), h('label', {}, 'Solver', solver), h('label', {}, 'Prior', prior), priorNote,
         h('h3', {}, 'Parameters'),
         ...PARAMS.map(([name, , label]) => h('label', { title: name }, label, inputs[name])),
         h('label', {}, squarePixels, 'square pixels'),
@@ -63,10 +64,26 @@ export async function mount(root) {
     options(setSelect, sets.map((s) => [s.id, setLabel(s)]), params.set || sets[sets.length - 1]?.id);
     const priors = (await all('/v1/priors')).filter((p) => String(p.template_id) === tid);
     options(prior, [['', '—'], ...priors.map((p) => [p.id, `${p.species}/${p.name}`])], '');
+    checkPrior();
   }
   templateSelect.addEventListener('change', () => guard(loadSets));
 
+  /** Mode `prior` needs a prior: says so next to the field; whether the form has one when it needs it. */
+  function checkPrior() {
+    const missing = mode.value === 'prior' && !prior.value;
+    const none = prior.options.length < 2;
+    return fieldNote(prior, priorNote, !missing ? ''
+      : none ? 'Mode prior needs a prior of this template, and it has none yet: store one from the Results of a proposed job.'
+        : 'Mode prior needs a prior: choose one.');
+  }
+  mode.addEventListener('change', checkPrior);
+  prior.addEventListener('change', checkPrior);
+
   startButton.addEventListener('click', () => guard(async () => {
+    if (!checkPrior()) {
+      prior.focus();
+      return;
+    }
     const body = { template_id: Number(templateSelect.value), annotation_set_id: Number(setSelect.value), mode: mode.value };
     if (solver.value) body.solver = solver.value;
     if (mode.value === 'prior') body.prior_id = Number(prior.value);

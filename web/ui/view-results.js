@@ -7,7 +7,7 @@
 // Annotate), downloads and "store as prior".
 
 import { all, download, get, getBytes, post, request } from './api.js';
-import { fileSize, fmt, guard, h, hashParams, options, plural, toast } from './dom.js';
+import { fieldNote, fileSize, fmt, guard, h, hashParams, options, plural, toast } from './dom.js';
 import { parseGlb } from './glb.js';
 import { heatColors, heatLegend } from './heat.js';
 import { PhotoView, project } from './photo.js';
@@ -37,7 +37,8 @@ export async function mount(root) {
     }
     const base = `/v1/jobs/${id}/results`;
     const index = await get(base);
-    const [cameras, verdicts, set, tetmesh, ghost, rest] = await Promise.all([
+    const [template, cameras, verdicts, set, tetmesh, ghost, rest] = await Promise.all([
+      get(`/v1/templates/${job.template_id}`),
       get(`${base}/cameras.json`),
       // Fits from before clicks.json have none.
       index.files.some((f) => f.name === 'clicks.json') ? get(`${base}/clicks.json`) : null,
@@ -64,12 +65,27 @@ export async function mount(root) {
       onclick: () => { location.hash = `#/annotate?template=${job.template_id}&set=${job.annotation_set_id}&job=${job.id}`; },
     }, 'Fix suspect clicks');
     const legend = heatLegend(max);
-    const species = h('input', { id: 'prior-species', placeholder: 'species', size: 10 });
-    const priorName = h('input', { id: 'prior-name', placeholder: 'name', size: 12 });
+    const species = h('input', { id: 'prior-species', placeholder: 'e.g. cat', size: 10, value: template.species ?? '' });
+    const priorName = h('input', { id: 'prior-name', placeholder: 'e.g. adult', size: 12 });
+    const speciesNote = h('div', { class: 'error', id: 'prior-species-note' });
+    const nameNote = h('div', { class: 'error', id: 'prior-name-note' });
     const storePrior = h('button', { class: 'primary', id: 'store-prior' }, 'Store as prior');
     const priorResult = h('div', { id: 'prior-result' });
     storePrior.addEventListener('click', () => guard(async () => {
-      const prior = await post('/v1/priors', { job_id: job.id, species: species.value.trim(), name: priorName.value.trim() });
+      const body = { job_id: job.id, species: species.value.trim(), name: priorName.value.trim() };
+      const speciesOk = fieldNote(species, speciesNote, body.species ? '' : 'Say which species this prior is for.');
+      const nameOk = fieldNote(priorName, nameNote, body.name ? '' : 'Give the prior a name.');
+      if (!speciesOk || !nameOk) return;
+      // Disabled while the request runs, and for good once it succeeds: a prior is stored once.
+      storePrior.disabled = true;
+      let prior;
+      try {
+        prior = await post('/v1/priors', body);
+      } catch (e) {
+        storePrior.disabled = false;
+        throw e;
+      }
+      storePrior.textContent = 'Stored';
       toast(`Stored prior ${prior.species}/${prior.name}`);
       priorResult.replaceChildren(h('p', { class: 'ok', id: 'stored-prior' }, `Stored prior #${prior.id}. `, h('a', { href: `#/priors?species=${encodeURIComponent(prior.species)}` }, 'Priors')));
     }));
@@ -83,7 +99,7 @@ export async function mount(root) {
       h('div', { class: 'panel' }, h('h3', {}, 'Downloads'),
         h('div', { id: 'downloads' }, ...index.files.map((f) => h('button', { onclick: () => guard(() => download(`${base}/${f.name}`, f.name)) }, `${f.name} (${fileSize(f.bytes)})`), ' '))),
       h('div', { class: 'panel' }, h('h3', {}, 'Store as prior'),
-        proposed ? h('div', {}, species, ' ', priorName, ' ', storePrior, priorResult) : h('p', { class: 'muted' }, 'Only a proposed job learns a stiffness prior.')));
+        proposed ? h('div', {}, h('label', {}, 'Species', species), speciesNote, h('label', {}, 'Name', priorName), nameNote, h('p', {}, storePrior), priorResult) : h('p', { class: 'muted' }, 'Only a proposed job learns a stiffness prior.')));
 
     viewer.set('ghost', ghost, { color: [0.6, 0.6, 0.6], alpha: 0.25, visible: false });
     viewer.set('rest', { ...rest, colors }, { visible: false });
