@@ -8,7 +8,7 @@
 
 mod common;
 
-use common::spawn_fauna;
+use common::{moved_from_container, spawn_fauna};
 use fauna::mesh::io::obj_string;
 use fauna::service::client::Client;
 use fauna::service::db::create_postgres_database;
@@ -89,17 +89,9 @@ async fn the_compose_files_api_and_workers_run_jobs_together() {
                     db.clone()
                 } else if a.starts_with("0.0.0.0:") {
                     "127.0.0.1:0".to_string()
-                } else if a == "/etc/fauna/tokens" {
-                    tokens.display().to_string()
-                } else if let Some(rest) = a.strip_prefix("/data/") {
-                    dir.path().join(rest).display().to_string()
                 } else {
-                    assert!(
-                        !a.starts_with('/'),
-                        "{role}: an absolute path outside /data: {a}"
-                    );
                     assert!(!a.starts_with("postgres"), "{role}: another database: {a}");
-                    a.clone()
+                    moved_from_container(a, dir.path(), &tokens)
                 }
             })
             .collect()

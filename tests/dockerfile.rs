@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::spawn_server;
+use common::{moved_from_container, spawn_server};
 use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::{Component, Path, PathBuf};
@@ -180,13 +180,8 @@ fn the_entrypoint_starts_and_answers_the_healthcheck() {
         .map(|a| {
             if a.ends_with(&format!(":{port}")) {
                 "127.0.0.1:0".to_string()
-            } else if a == "/etc/fauna/tokens" {
-                tokens.display().to_string()
-            } else if let Some(rest) = a.strip_prefix("/data/") {
-                dir.path().join(rest).display().to_string()
             } else {
-                assert!(!a.starts_with('/'), "an absolute path outside /data: {a}");
-                a.clone()
+                moved_from_container(a, dir.path(), &tokens)
             }
         })
         .collect();

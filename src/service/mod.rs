@@ -108,7 +108,7 @@ pub async fn start_worker(config: Config) -> anyhow::Result<Server> {
 /// The shared state of a new process on `config`'s database and data
 /// directory, after recovering the jobs a dead process left running, and
 /// on PostgreSQL the database's job notifications ([`db::Db::listen`]).
-async fn open(mut config: Config) -> anyhow::Result<Opened> {
+async fn open(config: Config) -> anyhow::Result<Opened> {
     use anyhow::Context;
     if let Some(dir) = config.db.local_dir() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -119,7 +119,6 @@ async fn open(mut config: Config) -> anyhow::Result<Opened> {
     let shared = !config.db.has_one_owner();
     let store = store::Store::open(&config.data_dir, config.mesher.clone(), shared)
         .with_context(|| format!("opening the data directory {}", config.data_dir.display()))?;
-    config.mesher.scratch = Some(store.tmp());
     // A server that owns its database (SQLite) requeues whatever was running:
     // it belonged to a process that died. On a shared one (PostgreSQL) other
     // processes run jobs, and only expired leases are requeued.

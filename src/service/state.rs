@@ -34,8 +34,8 @@ pub struct Config {
     /// How often the reaper looks for expired leases.
     pub reap_interval: Duration,
     pub max_attempts: i64,
-    /// The tet mesher's child process: its executable and limits (the
-    /// scratch directory is the store's [`super::store::Store::tmp`]).
+    /// The tet mesher's child process: its executable and limits (the store
+    /// gives it its scratch folder: [`super::store::Store::mesher`]).
     pub mesher: ChildLimits,
     /// Uploads prepared at once; beyond, 503 `busy` with Retry-After.
     pub max_concurrent_prepares: usize,

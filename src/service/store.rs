@@ -71,7 +71,7 @@ pub struct Store {
     tmp: PathBuf,
     prepared: Mutex<PreparedCache>,
     preview_bounds: Mutex<BoundsCache>,
-    /// How a stored template is prepared again after a restart.
+    /// How uploads are prepared, and stored templates again after a restart.
     mesher: ChildLimits,
 }
 
@@ -97,7 +97,7 @@ impl Store {
         for entry in std::fs::read_dir(root.join("tmp"))? {
             let path = entry?.path();
             let name = path.file_name().unwrap_or_default().to_string_lossy();
-            if shared && name != me && !left_by_a_dead_process(&name) {
+            if shared && name != me && !left_by_a_dead_process(&name, &me) {
                 continue;
             }
             let removed = if path.is_dir() {
@@ -123,6 +123,12 @@ impl Store {
             preview_bounds: Mutex::new(HashMap::new()),
             mesher,
         })
+    }
+
+    /// How tet meshes are built here: the mesher's child process, its
+    /// limits and its scratch folder, in [`Store::tmp`].
+    pub fn mesher(&self) -> &ChildLimits {
+        &self.mesher
     }
 
     /// Where staging directories and the mesher's scratch go.
@@ -376,16 +382,20 @@ impl Store {
     }
 }
 
-/// Makes a rename durable (best effort).
 /// Whether `name` is the staging folder of a process of this host that has
-/// ended (`<host>-pid-<pid>`, [`super::process_name`], with no such pid).
-fn left_by_a_dead_process(name: &str) -> bool {
-    let host = super::host_name();
-    name.strip_prefix(&format!("{host}-pid-"))
+/// ended: `<host>-pid-<pid>` ([`super::process_name`]), `me`'s host, and no
+/// such pid.
+fn left_by_a_dead_process(name: &str, me: &str) -> bool {
+    let Some((host, _)) = me.rsplit_once("-pid-") else {
+        return false;
+    };
+    name.strip_prefix(host)
+        .and_then(|rest| rest.strip_prefix("-pid-"))
         .and_then(|pid| pid.parse::<u32>().ok())
         .is_some_and(|pid| !Path::new(&format!("/proc/{pid}")).exists())
 }
 
+/// Makes a rename durable (best effort).
 fn sync_dir(dir: &Path) {
     if let Ok(d) = std::fs::File::open(dir) {
         let _ = d.sync_all();

@@ -59,6 +59,24 @@ pub fn spawn_server<S: AsRef<OsStr>>(args: &[S], stderr: Stdio) -> (Child, Resul
     (child, base)
 }
 
+/// An argument of a container's command (the Dockerfile's ENTRYPOINT, a
+/// service of docker-compose.yml) with the container's own paths moved to
+/// a test's: the token file to `tokens`, `/data/…` under `dir`; any other
+/// absolute path fails the test.
+pub fn moved_from_container(arg: &str, dir: &Path, tokens: &Path) -> String {
+    if arg == "/etc/fauna/tokens" {
+        tokens.display().to_string()
+    } else if let Some(rest) = arg.strip_prefix("/data/") {
+        dir.join(rest).display().to_string()
+    } else {
+        assert!(
+            !arg.starts_with('/'),
+            "an absolute path outside /data: {arg}"
+        );
+        arg.to_string()
+    }
+}
+
 /// `../shared/data` (or `$FAUNA_DATA`): the reference meshes, never committed.
 fn data_dir() -> PathBuf {
     std::env::var_os("FAUNA_DATA")

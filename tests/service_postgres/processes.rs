@@ -2,7 +2,7 @@
 //! separate machines (`fauna serve --workers 0` and `fauna worker`), sharing
 //! the database and, until blobs move to an object store, the data directory.
 
-use crate::service::common::{spawn_command, spawn_fauna};
+use crate::service::common::spawn_command;
 use crate::service::harness::*;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
@@ -12,6 +12,12 @@ use std::time::Duration;
 /// The workers' leases: short, for a lost job to be re-run soon, yet long
 /// enough for a heartbeat on a machine loaded by the other tests.
 const LEASE_SECS: &str = "5";
+
+/// What the API and the workers share: the database, the data directory and
+/// the leases.
+fn store_args<'a>(db: &'a str, data: &'a str) -> [&'a str; 6] {
+    ["--lease-secs", LEASE_SECS, "--db", db, "--data-dir", data]
+}
 
 /// `fauna` child processes, each logging to a file of its own; killed when
 /// dropped, and on a failed test the tail of every log is printed.
@@ -28,66 +34,69 @@ impl Processes {
         }
     }
 
-    /// Starts `fauna args` as `name`; returns the first line it prints.
-    fn spawn(&mut self, name: &str, args: &[&str]) -> String {
+    /// Starts `fauna args` as `name`, in the network namespace `host` if
+    /// given (`ip netns exec` replaces itself with fauna: the child is
+    /// fauna); returns the first line it prints.
+    fn spawn(&mut self, host: Option<&str>, name: &str, args: &[&str]) -> String {
         let log = std::fs::File::create(self.dir.join(format!("{name}.log"))).unwrap();
-        let (child, line) = spawn_fauna(args, Stdio::from(log));
-        self.children.push((name.to_string(), child));
-        line
-    }
-
-    /// Starts `fauna args` as `name` in the network namespace `host`
-    /// (`ip netns exec` replaces itself with fauna: the child is fauna).
-    fn spawn_on(&mut self, host: &str, name: &str, args: &[&str]) -> String {
-        let log = std::fs::File::create(self.dir.join(format!("{name}.log"))).unwrap();
-        let mut command = Command::new("ip");
-        command
-            .args(["netns", "exec", host, env!("CARGO_BIN_EXE_fauna")])
-            .args(args);
+        let fauna = env!("CARGO_BIN_EXE_fauna");
+        let mut command = match host {
+            Some(host) => {
+                let mut c = Command::new("ip");
+                c.args(["netns", "exec", host, fauna]);
+                c
+            }
+            None => Command::new(fauna),
+        };
+        command.args(args);
         let (child, line) = spawn_command(command, Stdio::from(log));
         self.children.push((name.to_string(), child));
         line
     }
 
-    /// A `fauna serve --workers 0` API on `db`; returns its client.
-    fn api(&mut self, name: &str, db: &str, data: &str) -> Api {
+    /// A `fauna serve --workers 0` API on `db` with `args` (its `--addr`,
+    /// …); returns the base URL it announces.
+    fn api(
+        &mut self,
+        host: Option<&str>,
+        name: &str,
+        db: &str,
+        data: &str,
+        args: &[&str],
+    ) -> String {
         let line = self.spawn(
+            host,
             name,
             &[
-                "serve",
-                "--addr",
-                "127.0.0.1:0",
-                "--workers",
-                "0",
-                "--lease-secs",
-                LEASE_SECS,
-                "--db",
-                db,
-                "--data-dir",
-                data,
-            ],
+                &["serve", "--workers", "0"],
+                &store_args(db, data)[..],
+                args,
+            ]
+            .concat(),
         );
-        let base = line
-            .strip_prefix("fauna serve: listening on ")
-            .unwrap_or_else(|| panic!("{name}: unexpected first line {line:?}"));
-        Api::new(base)
+        line.strip_prefix("fauna serve: listening on ")
+            .unwrap_or_else(|| panic!("{name}: unexpected first line {line:?}"))
+            .to_string()
     }
 
     /// A `fauna worker` on `db`, running one fit at a time.
-    fn worker(&mut self, name: &str, db: &str, data: &str) {
+    fn worker(&mut self, host: Option<&str>, name: &str, db: &str, data: &str) {
         let line = self.spawn(
+            host,
             name,
-            &[
-                "worker",
-                "--lease-secs",
-                LEASE_SECS,
-                "--db",
-                db,
-                "--data-dir",
-                data,
-            ],
+            &[&["worker"], &store_args(db, data)[..]].concat(),
         );
         assert_eq!(line, "fauna worker: running", "{name}");
+    }
+
+    /// Which of the processes `names` holds the lease of job `id`.
+    async fn holder<'a>(&mut self, db: &str, id: i64, names: &[&'a str]) -> &'a str {
+        let owner = lease_owner(db, id).await;
+        names
+            .iter()
+            .copied()
+            .find(|&name| owner.contains(&format!("-pid-{}-", self.child(name).id())))
+            .unwrap_or_else(|| panic!("none of {names:?} holds {owner}"))
     }
 
     fn child(&mut self, name: &str) -> &mut Child {
@@ -205,74 +214,67 @@ async fn workers_in_other_processes_share_the_queue_and_survive_being_killed() {
     };
     let data = dir.path().join("data").display().to_string();
     let mut procs = Processes::new(dir.path());
-    let api = procs.api("api", &db, &data);
-    procs.worker("worker-a", &db, &data);
+    let loopback = ["--addr", "127.0.0.1:0"];
+    let api = Api::new(&procs.api(None, "api", &db, &data, &loopback));
+    procs.worker(None, "worker-a", &db, &data);
 
     let tid = api.upload_template("quad", TARGET_TETS).await["id"]
         .as_i64()
         .unwrap();
     let set = api.annotate(tid, &[0, 1]).await;
-    let bodies = job_bodies(tid, set);
-    let killed = api.submit(&bodies[0]).await["id"].as_i64().unwrap();
-    let running = api.wait_for(killed, &["running", "succeeded"]).await;
-    assert_eq!(
-        running["status"], "running",
-        "the fit ended before the kill"
-    );
+    let mut bodies = job_bodies(tid, set);
+    let killed = started(&api, &bodies[0], "kill").await;
     procs.signal("worker-a", "KILL");
     procs.child("worker-a").wait().unwrap();
 
-    procs.worker("worker-b", &db, &data);
-    procs.worker("worker-c", &db, &data);
+    procs.worker(None, "worker-b", &db, &data);
+    procs.worker(None, "worker-c", &db, &data);
     let mut ids = vec![killed];
     for body in &bodies[1..] {
         ids.push(api.submit(body).await["id"].as_i64().unwrap());
     }
     // A second API process on the same database sees the same jobs.
-    let api2 = procs.api("api-2", &db, &data);
-    for &id in &ids {
-        let job = api2
-            .wait_for(id, &["succeeded", "failed", "cancelled"])
-            .await;
-        assert_eq!(job["status"], "succeeded", "{job}");
-    }
-    assert!(
-        attempts(&api, killed).await >= 2,
-        "the killed job was re-run"
-    );
-    for &id in &ids[1..] {
-        attempts(&api2, id).await;
-    }
+    let api2 = Api::new(&procs.api(None, "api-2", &db, &data, &loopback));
+    let runs = all_succeed(&api2, &ids).await;
+    assert!(runs[0] >= 2, "the killed job was re-run");
 
     // SIGTERM mid-fit: the worker gives the job back and exits; the other
     // worker runs it again.
-    let stopped = api.submit(&long_job(tid, set, 600)).await["id"]
-        .as_i64()
-        .unwrap();
-    let job = api.wait_for(stopped, &["running", "succeeded"]).await;
-    assert_eq!(job["status"], "running", "the fit ended before the stop");
-    let owner = lease_owner(&db, stopped).await;
-    let victim = if owner.contains(&format!("-pid-{}-", procs.child("worker-b").id())) {
-        "worker-b"
-    } else {
-        "worker-c"
-    };
+    bodies.push(long_job(tid, set, 600));
+    let stopped = started(&api, &bodies[bodies.len() - 1], "stop").await;
+    let victim = procs.holder(&db, stopped, &["worker-b", "worker-c"]).await;
     procs.signal(victim, "TERM");
     let status = procs.child(victim).wait().unwrap();
     assert!(status.success(), "{victim} stopped with {status}");
-    let job = api
-        .wait_for(stopped, &["succeeded", "failed", "cancelled"])
-        .await;
-    assert_eq!(job["status"], "succeeded", "{job}");
     assert!(
-        attempts(&api, stopped).await >= 2,
+        all_succeed(&api, &[stopped]).await[0] >= 2,
         "the stopped job was re-run"
     );
     ids.push(stopped);
 
-    let mut bodies = bodies;
-    bodies.push(long_job(tid, set, 600));
     same_as_on_a_single_server(&mut procs, dir.path(), &api, &ids, &bodies).await;
+}
+
+/// Submits `body` and waits until it runs (not past it: it is to be
+/// interrupted by the `what`); returns its id.
+async fn started(api: &Api, body: &Value, what: &str) -> i64 {
+    let id = api.submit(body).await["id"].as_i64().unwrap();
+    let job = api.wait_for(id, &["running", "succeeded"]).await;
+    assert_eq!(job["status"], "running", "the fit ended before the {what}");
+    id
+}
+
+/// Waits for the jobs `ids` to end, each succeeded; their [`attempts`].
+async fn all_succeed(api: &Api, ids: &[i64]) -> Vec<i64> {
+    let mut runs = Vec::new();
+    for &id in ids {
+        let job = api
+            .wait_for(id, &["succeeded", "failed", "cancelled"])
+            .await;
+        assert_eq!(job["status"], "succeeded", "{job}");
+        runs.push(attempts(api, id).await);
+    }
+    runs
 }
 
 /// Runs `bodies` (of template 1 and set 1) again, one after the other, on
@@ -291,6 +293,7 @@ async fn same_as_on_a_single_server(
     let single_db = single_dir.join("fauna.db").display().to_string();
     let single_data = single_dir.join("data").display().to_string();
     let line = procs.spawn(
+        None,
         "single",
         &[
             "serve",
@@ -496,48 +499,16 @@ async fn an_api_and_three_workers_on_hosts_of_their_own_run_thirty_jobs() {
     let mut procs = Processes::new(dir.path());
     let api_host = net.host("api", 10);
     let listen = format!("{}:8080", net.addr(10));
-    let line = procs.spawn_on(
-        &api_host,
-        "api",
-        &[
-            "serve",
-            "--addr",
-            &listen,
-            "--workers",
-            "0",
-            "--lease-secs",
-            LEASE_SECS,
-            "--db",
-            &db,
-            "--data-dir",
-            &data,
-            "--token-file",
-            tokens.to_str().unwrap(),
-        ],
-    );
-    assert_eq!(line, format!("fauna serve: listening on http://{listen}"));
-    let api = Api::new(&format!("http://{listen}")).with_token("a-write-token-of-some-length");
-    let workers: Vec<String> = (1..=3)
-        .map(|k| {
-            let host = net.host(&format!("w{k}"), 10 + k);
-            let name = format!("worker-{k}");
-            let line = procs.spawn_on(
-                &host,
-                &name,
-                &[
-                    "worker",
-                    "--lease-secs",
-                    LEASE_SECS,
-                    "--db",
-                    &db,
-                    "--data-dir",
-                    &data,
-                ],
-            );
-            assert_eq!(line, "fauna worker: running", "{name}");
-            name
-        })
-        .collect();
+    let tokens = tokens.to_str().unwrap();
+    let args = ["--addr", &listen, "--token-file", tokens];
+    let base = procs.api(Some(&api_host), "api", &db, &data, &args);
+    assert_eq!(base, format!("http://{listen}"));
+    let api = Api::new(&base).with_token("a-write-token-of-some-length");
+    let workers = ["worker-1", "worker-2", "worker-3"];
+    for (k, name) in (1..).zip(workers) {
+        let host = net.host(&format!("w{k}"), 10 + k);
+        procs.worker(Some(&host), name, &db, &data);
+    }
 
     let tid = api.upload_template("quad", TARGET_TETS).await["id"]
         .as_i64()
@@ -551,37 +522,16 @@ async fn an_api_and_three_workers_on_hosts_of_their_own_run_thirty_jobs() {
             "params": { "steps": 2, "max_iter": 2 }
         }));
     }
-    let killed = api.submit(&bodies[0]).await["id"].as_i64().unwrap();
-    let running = api.wait_for(killed, &["running", "succeeded"]).await;
-    assert_eq!(
-        running["status"], "running",
-        "the fit ended before the kill"
-    );
+    let killed = started(&api, &bodies[0], "kill").await;
     let mut ids = vec![killed];
     for body in &bodies[1..] {
         ids.push(api.submit(body).await["id"].as_i64().unwrap());
     }
-    let owner = lease_owner(&db, killed).await;
-    let victim = workers
-        .iter()
-        .find(|w| owner.contains(&format!("-pid-{}-", procs.child(w).id())))
-        .unwrap_or_else(|| panic!("no worker owns {owner}"))
-        .clone();
-    procs.signal(&victim, "KILL");
-    procs.child(&victim).wait().unwrap();
-    for &id in &ids {
-        let job = api
-            .wait_for(id, &["succeeded", "failed", "cancelled"])
-            .await;
-        assert_eq!(job["status"], "succeeded", "{job}");
-    }
-    assert!(
-        attempts(&api, killed).await >= 2,
-        "the killed job was re-run"
-    );
-    for &id in &ids[1..] {
-        attempts(&api, id).await;
-    }
+    let victim = procs.holder(&db, killed, &workers).await;
+    procs.signal(victim, "KILL");
+    procs.child(victim).wait().unwrap();
+    let runs = all_succeed(&api, &ids).await;
+    assert!(runs[0] >= 2, "the killed job was re-run");
     same_as_on_a_single_server(&mut procs, dir.path(), &api, &ids, &bodies).await;
 }
 

@@ -282,7 +282,7 @@ fn stage(state: &AppState, job: &Preparation, cancel: &AtomicBool) -> ApiResult<
         keep_largest_component: false,
     };
     let mesher = Mesher::Child {
-        limits: &state.config.mesher,
+        limits: state.store.mesher(),
         cancel,
     };
     let source = MeshSource::Bytes {
