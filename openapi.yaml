@@ -38,7 +38,7 @@ paths:
   /readyz:
     get:
       tags: [operations]
-      summary: Readiness (database reachable, migrations applied).
+      summary: Readiness (database and file store reachable, migrations applied, disks not full).
       security: []
       responses:
         "200":
@@ -665,7 +665,8 @@ components:
         not_a_proposed_job, mesh_not_tetrahedralisable, preview_failed;
         500 internal; 503
         timeout, not_ready (details.reason "disk_full" when the disk is
-        nearly full), busy (with Retry-After: as many uploads as the server
+        nearly full, "store_unreachable" when the file store does not
+        answer), busy (with Retry-After: as many uploads as the server
         prepares at once are being prepared), mesh_limit (the tet mesher
         went over its time or memory limit), cancelled; 507 storage_full
         (the disk is full: nothing was stored, retry once space is freed).

@@ -1,8 +1,10 @@
 //! docker-compose.yml cannot be run here (no Docker engine), so this runs its
-//! `api` and `worker` commands as written, with the volume's /data paths,
-//! the token file, the address and the database moved to the test's own (a
-//! fresh database on the PostgreSQL server of `FAUNA_TEST_POSTGRES`), as
-//! many workers as it asks for, and fits jobs through them.
+//! `api` and `worker` commands as written, with the /data paths (each
+//! process's own), the token file, the address, the database and the store
+//! moved to the test's own (a fresh database on the PostgreSQL server of
+//! `FAUNA_TEST_POSTGRES`, a prefix of the S3-compatible bucket of
+//! `FAUNA_TEST_S3`), as many workers as it asks for, and fits jobs through
+//! them.
 
 #![cfg(all(feature = "service", feature = "tetgen"))]
 
@@ -66,11 +68,28 @@ async fn the_compose_files_api_and_workers_run_jobs_together() {
         field("POSTGRES_PASSWORD"),
         field("POSTGRES_DB")
     );
-    for role in ["api", "worker"] {
+    let Ok(bucket) = std::env::var("FAUNA_TEST_S3") else {
         assert!(
-            strings(&services[role]["volumes"]).contains(&"fauna-data:/data".to_string()),
-            "{role} mounts the shared data volume at /data"
+            std::env::var("FAUNA_REQUIRE_S3").as_deref() != Ok("1"),
+            "FAUNA_REQUIRE_S3=1 but FAUNA_TEST_S3 is not set"
         );
+        eprintln!("skipped: FAUNA_TEST_S3 (an S3-compatible bucket, s3://NAME) is not set");
+        return;
+    };
+    let store = format!("{bucket}/compose-{}", std::process::id());
+    for role in ["api", "worker"] {
+        let volumes = services[role]["volumes"]
+            .as_sequence()
+            .cloned()
+            .unwrap_or_default();
+        assert!(
+            volumes
+                .iter()
+                .all(|v| !v.as_str().unwrap().ends_with(":/data")),
+            "{role} shares no data volume"
+        );
+        let env = &services[role]["environment"];
+        assert_eq!(env["AWS_ENDPOINT_URL"], "http://s3:9000", "{role}");
     }
     let db = create_postgres_database(&server, &format!("fauna_compose_{}", std::process::id()))
         .await
@@ -78,10 +97,12 @@ async fn the_compose_files_api_and_workers_run_jobs_together() {
     let dir = tempfile::tempdir().unwrap();
     let tokens = dir.path().join("tokens");
     std::fs::write(&tokens, format!("write {WRITE_TOKEN}\n")).unwrap();
-    // the role's command with what is the container's moved to the test's
-    let moved = |role: &str| -> Vec<String> {
+    // the command of container `name` of `role` with what is the
+    // container's moved to the test's
+    let moved = |role: &str, name: &str| -> Vec<String> {
         let args = strings(&services[role]["entrypoint"]);
         assert_eq!(args[0], "fauna", "{role}");
+        let own = dir.path().join(name);
         args[1..]
             .iter()
             .map(|a| {
@@ -89,23 +110,25 @@ async fn the_compose_files_api_and_workers_run_jobs_together() {
                     db.clone()
                 } else if a.starts_with("0.0.0.0:") {
                     "127.0.0.1:0".to_string()
+                } else if a.starts_with("s3://") {
+                    store.clone()
                 } else {
                     assert!(!a.starts_with("postgres"), "{role}: another database: {a}");
-                    moved_from_container(a, dir.path(), &tokens)
+                    moved_from_container(a, &own, &tokens)
                 }
             })
             .collect()
     };
     let mut children = Children(Vec::new());
-    let (api, line) = spawn_fauna(&moved("api"), Stdio::null());
+    let (api, line) = spawn_fauna(&moved("api", "api"), Stdio::null());
     children.0.push(api);
     let base = line
         .strip_prefix("fauna serve: listening on ")
         .unwrap_or_else(|| panic!("api: unexpected first line {line:?}"));
     let replicas = services["worker"]["deploy"]["replicas"].as_u64().unwrap();
     assert!(replicas >= 2, "more than one worker");
-    for _ in 0..replicas {
-        let (worker, line) = spawn_fauna(&moved("worker"), Stdio::null());
+    for k in 0..replicas {
+        let (worker, line) = spawn_fauna(&moved("worker", &format!("worker-{k}")), Stdio::null());
         children.0.push(worker);
         assert_eq!(line, "fauna worker: running");
     }
@@ -159,5 +182,17 @@ async fn the_compose_files_api_and_workers_run_jobs_together() {
             assert!(Instant::now() < deadline, "job {id} stuck: {job}");
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
+    }
+    // the files went to the bucket: each process kept only its scratch
+    let names = ["api".to_string()]
+        .into_iter()
+        .chain((0..replicas).map(|k| format!("worker-{k}")));
+    for name in names {
+        let scratch = dir.path().join(&name).join("scratch");
+        let kept: Vec<String> = std::fs::read_dir(&scratch)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(kept, ["tmp"], "{name}");
     }
 }

@@ -1,7 +1,9 @@
 //! `fauna bench queue`: the job queue with 1, 2 and 3 workers, on SQLite
 //! (one `fauna serve --workers N` process) and, given `--postgres`, on
 //! PostgreSQL (`fauna serve --workers 0` and N `fauna worker` processes),
-//! in the same run: jobs completed per hour from a burst of submissions,
+//! and, given `--store` too, on PostgreSQL with the files in an
+//! S3-compatible bucket and a data directory of each process's own, as on
+//! hosts sharing no file system; in the same run: jobs completed per hour from a burst of submissions,
 //! the API's latency while the workers are busy, and the claim latency
 //! (created → running, read from the database) of jobs submitted one at a
 //! time to idle workers. Every process runs on this machine, so throughput
@@ -24,6 +26,10 @@ pub struct QueueBench {
     /// on as well: a fresh database is created on it, and dropped after.
     #[arg(long)]
     postgres: Option<String>,
+    /// With --postgres, a bucket (`s3://BUCKET[/PREFIX]`, reached through the
+    /// `AWS_*` variables, as `fauna serve --store`) to measure on as well.
+    #[arg(long, requires = "postgres")]
+    store: Option<String>,
     /// The numbers of workers to measure.
     #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
     workers: Vec<usize>,
@@ -56,9 +62,12 @@ pub fn run(args: &QueueBench) -> Result<()> {
             std::thread::available_parallelism().map_or(0, |n| n.get())
         );
         for &workers in &args.workers {
-            measure(args, None, workers).await?;
+            measure(args, None, None, workers).await?;
             if let Some(server) = &args.postgres {
-                measure(args, Some(server), workers).await?;
+                measure(args, Some(server), None, workers).await?;
+                if let Some(store) = &args.store {
+                    measure(args, Some(server), Some(store), workers).await?;
+                }
             }
         }
         Ok(())
@@ -112,8 +121,20 @@ async fn drop_database(server: &str, name: &str) -> Result<()> {
     Ok(())
 }
 
-async fn measure(args: &QueueBench, postgres: Option<&str>, workers: usize) -> Result<()> {
-    let name = format!("fauna_bench_queue_{}_{workers}", std::process::id());
+/// One row: `workers` workers on SQLite, or on the PostgreSQL server
+/// `postgres` with the files in a data directory they share, or in the
+/// bucket `store` and a data directory each.
+async fn measure(
+    args: &QueueBench,
+    postgres: Option<&str>,
+    store: Option<&str>,
+    workers: usize,
+) -> Result<()> {
+    let name = format!(
+        "fauna_bench_queue_{}_{workers}{}",
+        std::process::id(),
+        if store.is_some() { "_s3" } else { "" }
+    );
     let dir = tempfile::tempdir()?;
     let db = match postgres {
         Some(server) => create_postgres_database(server, &name)
@@ -121,29 +142,43 @@ async fn measure(args: &QueueBench, postgres: Option<&str>, workers: usize) -> R
             .with_context(|| format!("creating a database on {}", Location::parse(server)))?,
         None => dir.path().join("fauna.db").display().to_string(),
     };
-    let data = dir.path().join("data").display().to_string();
+    let data = |process: &str| {
+        let own = if store.is_some() { process } else { "shared" };
+        dir.path().join(format!("data-{own}")).display().to_string()
+    };
+    let (api_data, store) = (data("api"), store.map(|s| format!("{s}/{name}")));
+    let store_args: Vec<&str> = match &store {
+        Some(url) => vec!["--store", url],
+        None => Vec::new(),
+    };
+    let worker_data: Vec<String> = (0..workers).map(|k| data(&format!("worker-{k}"))).collect();
     let mut cluster = Cluster {
         dir,
         children: Vec::new(),
     };
     let n = workers.to_string();
     let serve = [
-        "serve",
-        "--addr",
-        "127.0.0.1:0",
-        "--db",
-        &db,
-        "--data-dir",
-        &data,
-    ];
+        &[
+            "serve",
+            "--addr",
+            "127.0.0.1:0",
+            "--db",
+            &db,
+            "--data-dir",
+            &api_data,
+        ],
+        &store_args[..],
+    ]
+    .concat();
     let line = match postgres {
         None => cluster.spawn("serve", &[&serve[..], &["--workers", &n]].concat())?,
         Some(_) => {
             let line = cluster.spawn("serve", &[&serve[..], &["--workers", "0"]].concat())?;
-            for k in 0..workers {
+            for (k, data) in worker_data.iter().enumerate() {
+                let worker = ["worker", "--db", &db, "--data-dir", data];
                 let first = cluster.spawn(
                     &format!("worker-{k}"),
-                    &["worker", "--db", &db, "--data-dir", &data],
+                    &[&worker[..], &store_args[..]].concat(),
                 )?;
                 if first != "fauna worker: running" {
                     bail!("worker {k}: unexpected first line {first:?}");
@@ -164,7 +199,11 @@ async fn measure(args: &QueueBench, postgres: Option<&str>, workers: usize) -> R
     let f = figures?;
     println!(
         "{:<10} {} worker{}: {} jobs in {:.1} s = {:.0} jobs/h; claim p50 {:.0} ms, p99 {:.0} ms; GET /v1/jobs/{{id}} while busy p50 {:.2} ms, p99 {:.2} ms ({} requests)",
-        if postgres.is_some() { "PostgreSQL" } else { "SQLite" },
+        match (postgres, &store) {
+            (None, _) => "SQLite",
+            (Some(_), None) => "PostgreSQL",
+            (Some(_), Some(_)) => "PG + S3",
+        },
         workers,
         if workers == 1 { "" } else { "s" },
         args.jobs,

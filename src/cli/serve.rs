@@ -4,7 +4,7 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
-use fauna::service::{self, auth::Tokens, db::Location, Config};
+use fauna::service::{self, auth::Tokens, blobs::BlobLocation, db::Location, Config};
 use std::io::Write;
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -18,9 +18,18 @@ pub struct StoreArgs {
     /// server's `postgres://user:password@host:port/database`.
     #[arg(long, default_value = "fauna.db", value_parser = parse_db)]
     db: Location,
-    /// Uploaded meshes, prepared tet meshes, results and priors.
+    /// Local scratch (uploads being prepared, fits being written) and,
+    /// without --store, the store of uploaded meshes, prepared tet meshes,
+    /// photos, results and priors.
     #[arg(long, default_value = "fauna-data")]
     data_dir: PathBuf,
+    /// Where the files are stored instead of the data directory: a
+    /// directory, or `s3://BUCKET[/PREFIX]` on any S3-compatible server
+    /// (endpoint and credentials from AWS_ENDPOINT_URL, AWS_ACCESS_KEY_ID,
+    /// AWS_SECRET_ACCESS_KEY, AWS_REGION; AWS_ALLOW_HTTP=true for http://).
+    /// Processes on hosts without a shared file system need one bucket.
+    #[arg(long, value_parser = BlobLocation::parse)]
+    store: Option<BlobLocation>,
     /// A worker's lease on its job, seconds (renewed every third of it).
     #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..=86_400))]
     lease_secs: u64,
@@ -36,6 +45,7 @@ pub struct StoreArgs {
 impl StoreArgs {
     fn config(&self, addr: SocketAddr) -> Config {
         let mut config = Config::new(addr, self.db.clone(), self.data_dir.clone());
+        config.store = self.store.clone();
         config.lease = Duration::from_secs(self.lease_secs);
         config.reap_interval = Duration::from_secs(self.lease_secs.div_ceil(3).max(1));
         config.mesher.wall = Some(Duration::from_secs(self.prepare_timeout_secs));

@@ -146,8 +146,12 @@ pub(super) fn build_in_child(
                 serde_json::from_slice(&bytes).map_err(|e| PrepareError::Child(e.into()))?;
             match (reply, limits.memory_bytes) {
                 // tritet catches TetGen's error code, prints it and returns
-                // what was built; code 1 is TetGen's "out of memory"
-                (Err(BuildError::TetGen(_)), Some(bytes)) if said.contains("status = 1\n") => {
+                // what was built; code 1 is TetGen's "out of memory". A
+                // C++ exception (std::bad_alloc: TetGen itself throws only
+                // codes) is tritet's catch-all "some error occurred".
+                (Err(BuildError::TetGen(message)), Some(bytes))
+                    if said.contains("status = 1\n") || message.contains(TRITET_CATCH_ALL) =>
+                {
                     Err(PrepareError::MemoryLimit(bytes))
                 }
                 (reply, _) => Ok(reply?),
@@ -156,6 +160,10 @@ pub(super) fn build_in_child(
         _ => Err(ended(status, &said, limits.memory_bytes)),
     }
 }
+
+/// tritet's message for an exception of TetGen's other than an error code.
+#[cfg(feature = "tetgen")]
+const TRITET_CATCH_ALL: &str = "INTERNAL ERROR: some error occurred";
 
 #[cfg(feature = "tetgen")]
 /// The error of a child that ended without a reply: its memory limit, or

@@ -9,6 +9,7 @@
 
 pub mod api;
 pub mod auth;
+pub mod blobs;
 pub mod client;
 pub mod db;
 pub mod error;
@@ -117,8 +118,20 @@ async fn open(config: Config) -> anyhow::Result<Opened> {
         .await
         .with_context(|| format!("opening the database {}", config.db))?;
     let shared = !config.db.has_one_owner();
-    let store = store::Store::open(&config.data_dir, config.mesher.clone(), shared)
-        .with_context(|| format!("opening the data directory {}", config.data_dir.display()))?;
+    let store = store::Store::open(
+        &config.data_dir,
+        config.store.as_ref(),
+        config.mesher.clone(),
+        shared,
+    )
+    .await
+    .with_context(|| match &config.store {
+        Some(blobs) => format!(
+            "opening the store {blobs} and the data directory {}",
+            config.data_dir.display()
+        ),
+        None => format!("opening the data directory {}", config.data_dir.display()),
+    })?;
     // A server that owns its database (SQLite) requeues whatever was running:
     // it belonged to a process that died. On a shared one (PostgreSQL) other
     // processes run jobs, and only expired leases are requeued.

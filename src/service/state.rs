@@ -1,7 +1,7 @@
 //! What the handlers and the workers share: the server's [`Config`], the
 //! database, the file store, the metrics and the fits running in this process.
 
-use super::{auth, db, metrics, store};
+use super::{auth, blobs, db, metrics, store};
 use crate::prepare::ChildLimits;
 use std::collections::HashMap;
 use std::net::SocketAddr;
@@ -17,7 +17,12 @@ pub struct Config {
     pub addr: SocketAddr,
     /// A SQLite file or a PostgreSQL URL.
     pub db: db::Location,
+    /// Local scratch (uploads being staged, fits being written), and the
+    /// store of files unless `store` names another.
     pub data_dir: PathBuf,
+    /// Where templates, photos, results and priors are stored; `None`: the
+    /// data directory.
+    pub store: Option<blobs::BlobLocation>,
     /// Fits running at once in this process.
     pub workers: usize,
     /// Threads of the fit pool ([`super::pool::fit_pool`]); `None`: one per core.
@@ -49,6 +54,7 @@ impl Config {
             addr,
             db: db.into(),
             data_dir,
+            store: None,
             workers: 1,
             fit_threads: None,
             tokens: None,

@@ -1,9 +1,12 @@
-//! Files under the data directory: uploaded meshes and their prepared tet
-//! meshes (`templates/<id>/`) with the photos of their annotated images
+//! The service's files, in the object store ([`super::blobs`]: the data
+//! directory, or a bucket that hosts without a shared file system reach):
+//! uploaded meshes and their prepared tet meshes (`templates/<id>/`) with
+//! the photos of their annotated images
 //! (`templates/<id>/photos/<set>-<sha256>.<ext>`), fit results
-//! (`jobs/<id>/attempt-<n>/`) and priors (`priors/<sha256>.json`). Every file
-//! is written atomically (temporary file, fsync, rename); SQLite keeps the
-//! paths and checksums.
+//! (`jobs/<id>/attempt-<n>/`) and priors (`priors/<sha256>.json`). Each is
+//! written whole or not at all; the database keeps the keys and checksums.
+//! Uploads are staged, and fits written, in the local `tmp/` of the data
+//! directory, then stored.
 //!
 //! Prepared templates are cached in memory; after a restart they are
 //! prepared again from the stored mesh with the stored parameters, which
@@ -12,11 +15,11 @@
 //! The same holds for a template's coarse tet mesh of the live previews
 //! ([`crate::preview`]) and for the priors' bounds carried onto it.
 
+use super::blobs::{BlobLocation, Blobs};
 use super::db::priors::PriorRow;
 use super::db::results::ResultFile;
 use super::db::templates::TemplateRow;
 use crate::fit::output::{PriorError, StiffnessFile};
-use crate::fsutil::write_atomic;
 use crate::mesh::io::{read_mesh_bytes, MeshError, MeshErrorKind, MeshFormat, ReadOptions};
 use crate::mesh::SurfaceMesh;
 use crate::prepare::{prepare, ChildLimits, Mesher, PrepareError, PrepareParams, PreparedTemplate};
@@ -66,8 +69,11 @@ type PreparedCache = HashMap<(i64, usize), Arc<PreparedTemplate>>;
 type BoundsCache = HashMap<(i64, i64), Arc<Vec<f64>>>;
 
 pub struct Store {
-    root: PathBuf,
-    /// `tmp/`, or this process's folder in it when the directory is shared.
+    blobs: Blobs,
+    /// Where the blocking methods wait for the object store.
+    runtime: tokio::runtime::Handle,
+    /// `tmp/` of the data directory, or this process's folder in it when the
+    /// directory may be shared.
     tmp: PathBuf,
     prepared: Mutex<PreparedCache>,
     preview_bounds: Mutex<BoundsCache>,
@@ -83,16 +89,25 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 }
 
 impl Store {
-    /// Opens the data directory at `root`, creating its folders, and
-    /// removes what a previous process left in `tmp/` (staged uploads and
-    /// the tet mesher's scratch: nothing there outlives its request). When
+    /// Opens the blob store at `blobs` (`None`: the data directory `root`)
+    /// and the data directory, creating its `tmp/`, and removes what a
+    /// previous process left there (staged uploads, unfinished fits and the
+    /// tet mesher's scratch: nothing there outlives its request). When
     /// other processes `share` the directory (on PostgreSQL), this one
     /// stages in `tmp/<process>/` ([`super::process_name`]) and removes only
-    /// what dead processes of this host left.
-    pub fn open(root: &Path, mut mesher: ChildLimits, shared: bool) -> std::io::Result<Store> {
-        for dir in ["templates", "jobs", "priors", "tmp"] {
-            std::fs::create_dir_all(root.join(dir))?;
-        }
+    /// what dead processes of this host left. Call it in the runtime that
+    /// the blocking methods are to wait in.
+    pub async fn open(
+        root: &Path,
+        blobs: Option<&BlobLocation>,
+        mut mesher: ChildLimits,
+        shared: bool,
+    ) -> std::io::Result<Store> {
+        let blobs = match blobs {
+            Some(location) => Blobs::open(location).await,
+            None => Blobs::open(&BlobLocation::Directory(root.to_owned())).await,
+        }?;
+        std::fs::create_dir_all(root.join("tmp"))?;
         let me = super::process_name();
         for entry in std::fs::read_dir(root.join("tmp"))? {
             let path = entry?.path();
@@ -117,12 +132,18 @@ impl Store {
         std::fs::create_dir_all(&tmp)?;
         mesher.scratch = Some(tmp.clone());
         Ok(Store {
-            root: root.to_owned(),
+            blobs,
+            runtime: tokio::runtime::Handle::current(),
             tmp,
             prepared: Mutex::new(HashMap::new()),
             preview_bounds: Mutex::new(HashMap::new()),
             mesher,
         })
+    }
+
+    /// Whether the object store answers ([`Blobs::ready`]).
+    pub async fn ready(&self) -> std::io::Result<()> {
+        self.blobs.ready().await
     }
 
     /// How tet meshes are built here: the mesher's child process, its
@@ -136,9 +157,9 @@ impl Store {
         self.tmp.clone()
     }
 
-    /// An absolute path of a path relative to the data directory.
-    pub fn path(&self, relative: &str) -> PathBuf {
-        self.root.join(relative)
+    /// The stored file at `key`.
+    pub async fn get(&self, key: &str) -> std::io::Result<Vec<u8>> {
+        self.blobs.get(key).await
     }
 
     /// A fresh private directory for staging a template before its id is
@@ -149,42 +170,38 @@ impl Store {
             .tempdir_in(self.tmp())
     }
 
-    /// Moves a staged template directory to `templates/<id>`; returns its
-    /// relative path. On failure the staged files are removed.
-    pub fn commit_template(&self, staged: tempfile::TempDir, id: i64) -> std::io::Result<String> {
-        let relative = format!("templates/{id}");
-        let target = self.root.join(&relative);
-        if target.exists() {
-            // A leftover of a crash between the rename and the commit.
-            std::fs::remove_dir_all(&target)?;
+    /// Stores the files of a staged template directory under
+    /// `templates/<id>`; returns that key. The staged files are removed.
+    pub async fn put_template(
+        &self,
+        staged: tempfile::TempDir,
+        id: i64,
+    ) -> std::io::Result<String> {
+        let key = format!("templates/{id}");
+        let mut entries = tokio::fs::read_dir(staged.path()).await?;
+        while let Some(entry) = entries.next_entry().await? {
+            if entry.file_type().await?.is_file() {
+                let name = entry.file_name().to_string_lossy().into_owned();
+                let bytes = tokio::fs::read(entry.path()).await?;
+                self.blobs.put(&format!("{key}/{name}"), bytes).await?;
+            }
         }
-        std::fs::rename(staged.path(), &target)?;
-        // renamed away: nothing left for the guard to remove
-        let _ = staged.keep();
-        sync_dir(&self.root.join("templates"));
-        Ok(relative)
+        Ok(key)
     }
 
-    pub fn remove(&self, relative: &str) {
-        let path = self.root.join(relative);
-        if path.starts_with(&self.root) && path != self.root {
-            let _ = std::fs::remove_dir_all(path);
+    /// Removes every stored file under `prefix` (best effort: a leftover
+    /// only costs space).
+    pub async fn remove_under(&self, prefix: &str) {
+        if let Err(e) = self.blobs.delete_under(prefix).await {
+            tracing::warn!(prefix, error = %e, "cannot remove stored files");
         }
     }
 
-    /// Reads the stored mesh of a template, checking its checksum.
+    /// Reads the stored mesh of a template, checking its checksum (blocking).
     pub fn mesh_bytes(&self, t: &TemplateRow) -> std::io::Result<Vec<u8>> {
-        let bytes = std::fs::read(self.root.join(&t.dir).join(&t.mesh_file))?;
-        if sha256_hex(&bytes) != t.mesh_sha256 {
-            return Err(std::io::Error::new(
-                std::io::ErrorKind::InvalidData,
-                format!(
-                    "template {}: the stored mesh does not match its checksum",
-                    t.id
-                ),
-            ));
-        }
-        Ok(bytes)
+        let key = format!("{}/{}", t.dir, t.mesh_file);
+        self.runtime
+            .block_on(self.read_checked(&key, &t.mesh_sha256))
     }
 
     /// The template's surface as uploaded.
@@ -263,9 +280,12 @@ impl Store {
         Ok(prepared)
     }
 
-    /// The `stiffness.json` of prior `prior`, checked against its checksum.
+    /// The `stiffness.json` of prior `prior`, checked against its checksum
+    /// (blocking).
     pub fn prior_file(&self, prior: &PriorRow) -> Result<StiffnessFile, PriorFileError> {
-        let bytes = self.read_checked(&prior.file, &prior.sha256)?;
+        let bytes = self
+            .runtime
+            .block_on(self.read_checked(&prior.file, &prior.sha256))?;
         Ok(serde_json::from_slice(&bytes)?)
     }
 
@@ -296,60 +316,66 @@ impl Store {
         Ok(bounds)
     }
 
-    /// Removes the attempt directories of job `job` numbered below `below`
-    /// (attempts that ended, or whose worker died), and `own` too unless it
-    /// is `None`: an attempt that did not succeed keeps no files.
-    pub fn remove_attempts(&self, job: i64, below: i64, own: Option<i64>) {
+    /// Removes the stored results of job `job`'s attempts numbered below
+    /// `below` (attempts that ended, or whose worker died), and of `own` too
+    /// unless it is `None`: an attempt that did not succeed keeps no files.
+    pub async fn remove_attempts(&self, job: i64, below: i64, own: Option<i64>) {
         for attempt in (1..below).chain(own) {
-            self.remove(&format!("jobs/{job}/attempt-{attempt}"));
+            self.remove_under(&attempt_key(job, attempt)).await;
         }
     }
 
-    /// The directory of one attempt of a job (created), relative and absolute.
-    pub fn attempt_dir(&self, job: i64, attempt: i64) -> std::io::Result<(String, PathBuf)> {
-        let relative = format!("jobs/{job}/attempt-{attempt}");
-        let path = self.root.join(&relative);
+    /// A fresh local directory for one attempt of a job to write its fit
+    /// into, in [`Store::tmp`]; [`Store::put_results`] stores its files.
+    pub fn attempt_dir(&self, job: i64, attempt: i64) -> std::io::Result<PathBuf> {
+        let path = self.tmp.join(format!("job-{job}-attempt-{attempt}"));
         if path.exists() {
             std::fs::remove_dir_all(&path)?;
         }
         std::fs::create_dir_all(&path)?;
-        Ok((relative, path))
+        Ok(path)
     }
 
-    /// Name, size and checksum of every file of a result directory.
-    pub fn result_files(&self, dir: &Path) -> std::io::Result<Vec<ResultFile>> {
+    /// Stores the files of attempt `attempt` of job `job` written in `dir`
+    /// (but hidden ones) under `jobs/<job>/attempt-<attempt>`; returns that
+    /// key and each file's name, size and checksum.
+    pub async fn put_results(
+        &self,
+        job: i64,
+        attempt: i64,
+        dir: &Path,
+    ) -> std::io::Result<(String, Vec<ResultFile>)> {
+        let key = attempt_key(job, attempt);
         let mut files = Vec::new();
-        for entry in std::fs::read_dir(dir)? {
-            let entry = entry?;
+        let mut entries = tokio::fs::read_dir(dir).await?;
+        while let Some(entry) = entries.next_entry().await? {
             let name = entry.file_name().to_string_lossy().into_owned();
-            if name.starts_with('.') || !entry.file_type()?.is_file() {
+            if name.starts_with('.') || !entry.file_type().await?.is_file() {
                 continue;
             }
-            let bytes = std::fs::read(entry.path())?;
+            let bytes = tokio::fs::read(entry.path()).await?;
             files.push(ResultFile {
-                name,
+                name: name.clone(),
                 bytes: bytes.len() as i64,
                 sha256: sha256_hex(&bytes),
             });
+            self.blobs.put(&format!("{key}/{name}"), bytes).await?;
         }
         files.sort_by(|a, b| a.name.cmp(&b.name));
-        Ok(files)
+        Ok((key, files))
     }
 
-    /// Stores a prior's `stiffness.json` by content; returns (relative path, sha256).
-    pub fn put_prior(&self, bytes: &[u8]) -> std::io::Result<(String, String)> {
+    /// Stores a prior's `stiffness.json` by content; returns (key, sha256).
+    pub async fn put_prior(&self, bytes: &[u8]) -> std::io::Result<(String, String)> {
         let sha = sha256_hex(bytes);
-        let relative = format!("priors/{sha}.json");
-        let path = self.root.join(&relative);
-        if !path.exists() {
-            write_atomic(&path, bytes)?;
-        }
-        Ok((relative, sha))
+        let key = format!("priors/{sha}.json");
+        self.blobs.put(&key, bytes.to_vec()).await?;
+        Ok((key, sha))
     }
 
-    /// Stores the photo of an image of annotation set `set_id` in the
-    /// template's directory; returns (relative path, sha256).
-    pub fn put_photo(
+    /// Stores the photo of an image of annotation set `set_id` with the
+    /// template's files; returns (key, sha256).
+    pub async fn put_photo(
         &self,
         t: &TemplateRow,
         set_id: i64,
@@ -357,29 +383,34 @@ impl Store {
         extension: &str,
     ) -> std::io::Result<(String, String)> {
         let sha = sha256_hex(bytes);
-        let dir = format!("{}/photos", t.dir);
-        std::fs::create_dir_all(self.root.join(&dir))?;
-        let relative = format!("{dir}/{set_id}-{sha}.{extension}");
-        write_atomic(&self.root.join(&relative), bytes)?;
-        Ok((relative, sha))
+        let key = format!("{}/photos/{set_id}-{sha}.{extension}", t.dir);
+        self.blobs.put(&key, bytes.to_vec()).await?;
+        Ok((key, sha))
     }
 
     /// Removes a stored file (best effort: a leftover only costs space).
-    pub fn remove_file(&self, relative: &str) {
-        let _ = std::fs::remove_file(self.root.join(relative));
+    pub async fn remove_file(&self, key: &str) {
+        if let Err(e) = self.blobs.delete(key).await {
+            tracing::warn!(key, error = %e, "cannot remove a stored file");
+        }
     }
 
     /// Reads a stored file, checking its checksum.
-    pub fn read_checked(&self, relative: &str, sha256: &str) -> std::io::Result<Vec<u8>> {
-        let bytes = std::fs::read(self.root.join(relative))?;
+    pub async fn read_checked(&self, key: &str, sha256: &str) -> std::io::Result<Vec<u8>> {
+        let bytes = self.blobs.get(key).await?;
         if sha256_hex(&bytes) != sha256 {
             return Err(std::io::Error::new(
                 std::io::ErrorKind::InvalidData,
-                format!("{relative} does not match its checksum"),
+                format!("{key} does not match its checksum"),
             ));
         }
         Ok(bytes)
     }
+}
+
+/// The key under which attempt `attempt` of job `job` keeps its results.
+fn attempt_key(job: i64, attempt: i64) -> String {
+    format!("jobs/{job}/attempt-{attempt}")
 }
 
 /// Whether `name` is the staging folder of a process of this host that has
@@ -393,11 +424,4 @@ fn left_by_a_dead_process(name: &str, me: &str) -> bool {
         .and_then(|rest| rest.strip_prefix("-pid-"))
         .and_then(|pid| pid.parse::<u32>().ok())
         .is_some_and(|pid| !Path::new(&format!("/proc/{pid}")).exists())
-}
-
-/// Makes a rename durable (best effort).
-fn sync_dir(dir: &Path) {
-    if let Ok(d) = std::fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
 }

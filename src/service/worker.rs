@@ -4,7 +4,6 @@
 //! worker died.
 
 use super::db::jobs::{self, Beat, Claim, JobRow, JobStatus, Outcome};
-use super::db::results::ResultFile;
 use super::db::{annotation_sets, priors, templates};
 use super::state::{AppState, RunningFit};
 use super::store::{PriorFileError, TemplateError};
@@ -150,7 +149,8 @@ async fn inputs(state: &Arc<AppState>, job: &JobRow) -> Result<Inputs, InputErro
 
 /// What the blocking fit sends back.
 enum FitEnd {
-    Done { files: Vec<ResultFile> },
+    /// Its files are written in the attempt's directory.
+    Done,
     Failed(String),
     Cancelled,
 }
@@ -215,7 +215,11 @@ async fn run_job(state: &Arc<AppState>, claim: Claim) {
                     job = job.id,
                     attempt = claim.attempt,
                     "stale attempt: its result was refused"
-                )
+                );
+                state
+                    .store
+                    .remove_attempts(job.id, 0, Some(claim.attempt))
+                    .await;
             }
             Err(e) => tracing::error!(job = job.id, "storing the outcome: {e}"),
         }
@@ -260,10 +264,7 @@ fn spawn_fit(
                 let _ = tx.send(r.clone());
             };
             match fit_into(&request, &dir, &mut progress, &cancel) {
-                Ok(_) => match state.store.result_files(&dir) {
-                    Ok(files) => FitEnd::Done { files },
-                    Err(e) => FitEnd::Failed(format!("writing the results: {e}")),
-                },
+                Ok(_) => FitEnd::Done,
                 Err(JobError::Fit(FitError::Cancelled)) => FitEnd::Cancelled,
                 Err(e) => FitEnd::Failed(e.to_string()),
             }
@@ -284,12 +285,12 @@ async fn attempt(
         Ok(inputs) => inputs,
         Err(e) => return Some(Outcome::Failed(e.to_string())),
     };
-    let (relative, dir) = match state.store.attempt_dir(job.id, claim.attempt) {
+    let dir = match state.store.attempt_dir(job.id, claim.attempt) {
         Ok(d) => d,
         Err(e) => return Some(Outcome::Failed(format!("storage: {e}"))),
     };
     let (tx, mut rx) = mpsc::unbounded_channel::<ProgressRecord>();
-    let mut fit_task = spawn_fit(state.clone(), job, inputs, dir, tx, cancel.clone());
+    let mut fit_task = spawn_fit(state.clone(), job, inputs, dir.clone(), tx, cancel.clone());
     let lease_ms = state.config.lease.as_millis() as i64;
     let mut beat = tokio::time::interval(state.config.lease / 3);
     beat.tick().await;
@@ -331,35 +332,44 @@ async fn attempt(
             lost = true;
         }
     }
-    if lost {
-        // a newer attempt owns the job: this one's files go, not its
-        state.store.remove_attempts(job.id, 0, Some(claim.attempt));
-        return None;
-    }
-    let end = end.unwrap_or_else(|e| FitEnd::Failed(format!("the fit's thread failed: {e}")));
-    let own = (!matches!(end, FitEnd::Done { .. })).then_some(claim.attempt);
-    state.store.remove_attempts(job.id, claim.attempt, own);
-    Some(match end {
-        FitEnd::Done { files } => Outcome::Succeeded {
-            dir: relative,
-            files,
-        },
-        FitEnd::Failed(e) => Outcome::Failed(e),
-        FitEnd::Cancelled => {
-            let requested = matches!(
-                jobs::get(&state.db, job.id).await,
-                Ok(Some(JobRow {
-                    cancel_requested: true,
-                    ..
-                }))
-            );
-            if shutting_down && !requested {
-                Outcome::Released
-            } else {
-                Outcome::Cancelled
+    let outcome = if lost {
+        // a newer attempt owns the job: this one stores nothing
+        None
+    } else {
+        let end = end.unwrap_or_else(|e| FitEnd::Failed(format!("the fit's thread failed: {e}")));
+        Some(match end {
+            FitEnd::Done => match state.store.put_results(job.id, claim.attempt, &dir).await {
+                Ok((dir, files)) => Outcome::Succeeded { dir, files },
+                Err(e) => Outcome::Failed(format!("storing the results: {e}")),
+            },
+            FitEnd::Failed(e) => Outcome::Failed(e),
+            FitEnd::Cancelled => {
+                let requested = matches!(
+                    jobs::get(&state.db, job.id).await,
+                    Ok(Some(JobRow {
+                        cancel_requested: true,
+                        ..
+                    }))
+                );
+                if shutting_down && !requested {
+                    Outcome::Released
+                } else {
+                    Outcome::Cancelled
+                }
             }
-        }
-    })
+        })
+    };
+    if let Err(e) = tokio::fs::remove_dir_all(&dir).await {
+        tracing::warn!(job = job.id, error = %e, "cannot remove the fit's directory");
+    }
+    if let Some(outcome) = &outcome {
+        let own = (!matches!(outcome, Outcome::Succeeded { .. })).then_some(claim.attempt);
+        state
+            .store
+            .remove_attempts(job.id, claim.attempt, own)
+            .await;
+    }
+    outcome
 }
 
 async fn store_record(state: &Arc<AppState>, claim: Claim, record: &ProgressRecord) -> bool {

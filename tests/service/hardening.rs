@@ -174,7 +174,12 @@ async fn a_prepare_over_its_memory_limit_is_an_error_not_a_crash() {
     let data = server.dir.path().join("data");
     let api = server.api.clone();
     let r = upload(&api, synth().1.clone(), "big", SLOW_TETS).await;
-    assert_eq!(super::code(&r), (503, "mesh_limit".into()));
+    assert_eq!(
+        super::code(&r),
+        (503, "mesh_limit".into()),
+        "{}",
+        String::from_utf8_lossy(&r.body)
+    );
     assert!(settles(&data).await, "{:?}", leftovers(&data));
     assert_eq!(upload(&api, obj(&cube()), "after", 50).await.status, 201);
     server.stop().await;

@@ -1,11 +1,13 @@
 //! A real server on an ephemeral loopback port with a real database (a
 //! SQLite file in a temporary directory, or a fresh database on the
 //! PostgreSQL server of `FAUNA_TEST_POSTGRES` when this binary is
-//! `service_postgres`: [`postgres`]), and a client whose every JSON answer
+//! `service_postgres`: [`postgres`], its files then in an S3-compatible
+//! store: [`store_of`]), and a client whose every JSON answer
 //! is checked against `openapi.yaml` (the route, the status and the body's
 //! schema).
 
 use fauna::mesh::io::obj_string;
+use fauna::service::blobs::BlobLocation;
 use fauna::service::client::{Client, Reply};
 use fauna::service::db::{Conn, Db, Location};
 use fauna::service::{self, Config, Server};
@@ -79,6 +81,33 @@ pub async fn fresh_db(dir: &Path) -> Option<String> {
     Some(url)
 }
 
+/// The `--store` of a server whose data directory is `data`: the data
+/// directory itself, but on PostgreSQL with `FAUNA_TEST_S3` set (the bucket
+/// of an S3-compatible server, e.g. `s3://fauna`, its endpoint and
+/// credentials in the `AWS_*` variables; `.ci/run` starts one) a prefix of
+/// that bucket named after `data`, so that a server started again on the
+/// same directory finds its files. Without the variable the suite keeps
+/// the data directory, unless `FAUNA_REQUIRE_S3=1`: then it fails.
+pub fn store_of(data: &Path) -> Option<BlobLocation> {
+    if !postgres() {
+        return None;
+    }
+    let Ok(bucket) = std::env::var("FAUNA_TEST_S3") else {
+        assert!(
+            std::env::var("FAUNA_REQUIRE_S3").as_deref() != Ok("1"),
+            "FAUNA_REQUIRE_S3=1 but FAUNA_TEST_S3 (a bucket's s3:// URL) is not set"
+        );
+        return None;
+    };
+    let name = data.display().to_string().replace('/', "-");
+    let url = format!(
+        "{}/{}",
+        bucket.trim_end_matches('/'),
+        name.trim_matches('-')
+    );
+    Some(BlobLocation::parse(&url).unwrap())
+}
+
 pub struct TestServer {
     pub dir: tempfile::TempDir,
     /// The server's `--db`.
@@ -102,6 +131,9 @@ impl TestServer {
         // the server runs in this test's process: its mesher is fauna's binary
         config.mesher.exe = PathBuf::from(env!("CARGO_BIN_EXE_fauna"));
         edit(&mut config);
+        if config.store.is_none() {
+            config.store = store_of(&config.data_dir);
+        }
         let server = service::start(config).await.unwrap();
         let api = Api::new(&format!("http://{}", server.addr.unwrap()));
         Some(TestServer {
@@ -115,6 +147,15 @@ impl TestServer {
     /// Where the (running) server listens.
     pub fn addr(&self) -> std::net::SocketAddr {
         self.server.as_ref().unwrap().addr.unwrap()
+    }
+
+    /// The keys of the server's stored files under `prefix` (in its data
+    /// directory, or its bucket: [`store_of`]).
+    pub async fn stored(&self, prefix: &str) -> Vec<String> {
+        let data = self.dir.path().join("data");
+        let location = store_of(&data).unwrap_or(BlobLocation::Directory(data));
+        let blobs = fauna::service::blobs::Blobs::open(&location).await.unwrap();
+        blobs.list_under(prefix).await.unwrap()
     }
 
     /// The server's database, opened again (e.g. after it stopped).

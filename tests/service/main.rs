@@ -1575,15 +1575,12 @@ async fn photos_of_annotated_images_are_stored_and_served() {
     let got = api.get(&photo("img-000")).await;
     assert_eq!(got.header("content-type"), Some("image/jpeg"));
     assert_eq!(got.body, jpeg);
-    let stored = std::fs::read_dir(
-        server
-            .dir
-            .path()
-            .join(format!("data/templates/{tid}/photos")),
-    )
-    .unwrap()
-    .count();
-    assert_eq!(stored, 1, "the replaced photo's file is removed");
+    let stored = server.stored(&format!("templates/{tid}/photos")).await;
+    assert_eq!(
+        stored.len(),
+        1,
+        "the replaced photo's file is removed: {stored:?}"
+    );
 
     assert_eq!(
         code(&put(photo("img-009"), "image/png", &png).await),
@@ -1784,6 +1781,38 @@ fn serve_names_a_database_server_it_cannot_reach() {
         "{stderr}"
     );
     assert!(!stderr.contains("secret"), "{stderr}");
+}
+
+/// A bucket that does not answer stops the server at start, named.
+#[test]
+fn serve_names_a_store_it_cannot_reach() {
+    let out = Command::new(env!("CARGO_BIN_EXE_fauna"))
+        .args(["serve", "--addr", "127.0.0.1:0", "--store", "s3://fauna/x"])
+        .arg("--db")
+        .arg(std::env::temp_dir().join("fauna-never-store.db"))
+        .arg("--data-dir")
+        .arg(std::env::temp_dir().join("fauna-never-data"))
+        .env("AWS_ENDPOINT_URL", "http://127.0.0.1:1")
+        .env("AWS_ALLOW_HTTP", "true")
+        .env("AWS_REGION", "us-east-1")
+        .env("AWS_ACCESS_KEY_ID", "fauna")
+        .env("AWS_SECRET_ACCESS_KEY", "fauna-secret")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("opening the store s3://fauna/x"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("fauna-secret"), "{stderr}");
+    let out = Command::new(env!("CARGO_BIN_EXE_fauna"))
+        .args(["serve", "--store", "gs://fauna"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("not a store fauna knows"), "{stderr}");
 }
 
 /// A SQLite file belongs to one `fauna serve`: neither a worker process nor

@@ -1,6 +1,7 @@
 //! PostgreSQL only: the API and the fits in separate processes, as on
 //! separate machines (`fauna serve --workers 0` and `fauna worker`), sharing
-//! the database and, until blobs move to an object store, the data directory.
+//! the database and either a data directory (processes of one host) or an
+//! S3-compatible store (hosts of their own, no file system shared).
 
 use crate::service::common::spawn_command;
 use crate::service::harness::*;
@@ -13,17 +14,14 @@ use std::time::Duration;
 /// enough for a heartbeat on a machine loaded by the other tests.
 const LEASE_SECS: &str = "5";
 
-/// What the API and the workers share: the database, the data directory and
-/// the leases.
-fn store_args<'a>(db: &'a str, data: &'a str) -> [&'a str; 6] {
-    ["--lease-secs", LEASE_SECS, "--db", db, "--data-dir", data]
-}
-
 /// `fauna` child processes, each logging to a file of its own; killed when
 /// dropped, and on a failed test the tail of every log is printed.
 struct Processes {
     dir: PathBuf,
     children: Vec<(String, Child)>,
+    /// The `--store` of the API and the workers (`None`: their data
+    /// directory), and the `AWS_*` variables that reach it.
+    store: Option<(String, Vec<(String, String)>)>,
 }
 
 impl Processes {
@@ -31,7 +29,20 @@ impl Processes {
         Processes {
             dir: dir.to_path_buf(),
             children: Vec::new(),
+            store: None,
         }
+    }
+
+    /// What the API and the workers share: the database, the leases, and the
+    /// store; and their data directory `data`.
+    fn store_args(&self, db: &str, data: &str) -> Vec<String> {
+        let mut args: Vec<String> = ["--lease-secs", LEASE_SECS, "--db", db, "--data-dir", data]
+            .map(String::from)
+            .into();
+        if let Some((url, _)) = &self.store {
+            args.extend(["--store".to_string(), url.clone()]);
+        }
+        args
     }
 
     /// Starts `fauna args` as `name`, in the network namespace `host` if
@@ -49,6 +60,9 @@ impl Processes {
             None => Command::new(fauna),
         };
         command.args(args);
+        if let Some((_, env)) = &self.store {
+            command.envs(env.iter().map(|(k, v)| (k, v)));
+        }
         let (child, line) = spawn_command(command, Stdio::from(log));
         self.children.push((name.to_string(), child));
         line
@@ -64,15 +78,12 @@ impl Processes {
         data: &str,
         args: &[&str],
     ) -> String {
+        let shared = self.store_args(db, data);
+        let shared: Vec<&str> = shared.iter().map(String::as_str).collect();
         let line = self.spawn(
             host,
             name,
-            &[
-                &["serve", "--workers", "0"],
-                &store_args(db, data)[..],
-                args,
-            ]
-            .concat(),
+            &[&["serve", "--workers", "0"], &shared[..], args].concat(),
         );
         line.strip_prefix("fauna serve: listening on ")
             .unwrap_or_else(|| panic!("{name}: unexpected first line {line:?}"))
@@ -81,11 +92,9 @@ impl Processes {
 
     /// A `fauna worker` on `db`, running one fit at a time.
     fn worker(&mut self, host: Option<&str>, name: &str, db: &str, data: &str) {
-        let line = self.spawn(
-            host,
-            name,
-            &[&["worker"], &store_args(db, data)[..]].concat(),
-        );
+        let shared = self.store_args(db, data);
+        let shared: Vec<&str> = shared.iter().map(String::as_str).collect();
+        let line = self.spawn(host, name, &[&["worker"], &shared[..]].concat());
         assert_eq!(line, "fauna worker: running", "{name}");
     }
 
@@ -434,38 +443,59 @@ impl Drop for Network {
     }
 }
 
-/// A PostgreSQL server of `.ci/postgres` in the namespace `host`, stopped
-/// when dropped.
-struct PostgresOn(PathBuf);
+/// A throwaway server of a `.ci/` script (`postgres`, `s3`: `SCRIPT start
+/// DIR ARGS…` prints its URL, `SCRIPT stop DIR` stops it) in the namespace
+/// `host`; stopped when dropped.
+struct CiServer {
+    script: PathBuf,
+    dir: PathBuf,
+}
 
-impl PostgresOn {
-    /// Starts it at `addr` for clients of `subnet`; returns it and its URL.
-    fn start(host: &str, addr: &str, subnet: &str) -> (PostgresOn, String) {
-        let dir = PathBuf::from(format!("/tmp/fauna-netns-postgres-{}", std::process::id()));
-        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join(".ci/postgres");
+impl CiServer {
+    /// Starts `.ci/<script>` with `args`; returns it and its URL.
+    fn start(script: &str, host: &str, args: &[&str]) -> (CiServer, String) {
+        let dir = PathBuf::from(format!("/tmp/fauna-netns-{script}-{}", std::process::id()));
+        let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join(".ci")
+            .join(script);
         let out = Command::new("ip")
             .args(["netns", "exec", host])
             .arg(&script)
             .arg("start")
             .arg(&dir)
-            .args(["5432", addr, &format!("{subnet}.0/24")])
+            .args(args)
             .output()
             .unwrap();
         assert!(
             out.status.success(),
-            "{}",
+            "{}: {}",
+            script.display(),
             String::from_utf8_lossy(&out.stderr)
         );
         let url = String::from_utf8(out.stdout).unwrap().trim().to_string();
-        (PostgresOn(dir), url)
+        (CiServer { script, dir }, url)
     }
 }
 
-impl Drop for PostgresOn {
+impl Drop for CiServer {
     fn drop(&mut self) {
-        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join(".ci/postgres");
-        let _ = Command::new(script).arg("stop").arg(&self.0).status();
+        let _ = Command::new(&self.script)
+            .arg("stop")
+            .arg(&self.dir)
+            .status();
     }
+}
+
+/// What a data directory holds but its scratch (`tmp/`).
+fn kept_outside_tmp(data: &Path) -> Vec<String> {
+    std::fs::read_dir(data)
+        .map(|entries| {
+            entries
+                .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                .filter(|name| name != "tmp")
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 /// As on separate machines: PostgreSQL, one API and three workers each in
@@ -473,8 +503,10 @@ impl Drop for PostgresOn {
 /// a client from outside; 30 jobs, one worker SIGKILLed mid-fit. Every job
 /// succeeds, each attempt once; the killed job is re-run by another worker;
 /// each job's result files are byte-identical to the same job's on a single
-/// `fauna serve`. The processes share the data directory (until blobs move
-/// to an object store). Without namespaces (not root) it is skipped, saying
+/// `fauna serve`. No file system is shared: each process has a data
+/// directory of its own, which keeps nothing but its scratch, and the files
+/// go to an S3-compatible server on the database's host. Without namespaces
+/// (not root) it is skipped, saying
 /// so (it fails instead with `FAUNA_REQUIRE_NETNS=1`, as in `.ci/run`): the
 /// test above runs the processes on loopback.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -488,26 +520,44 @@ async fn an_api_and_three_workers_on_hosts_of_their_own_run_thirty_jobs() {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data").display().to_string();
+    let data = |name: &str| dir.path().join(format!("{name}-data"));
     let tokens = dir.path().join("tokens");
     std::fs::write(&tokens, "write a-write-token-of-some-length\n").unwrap();
     let db_host = net.host("db", 2);
-    let (_postgres, server) = PostgresOn::start(&db_host, &net.addr(2), &net.subnet);
+    let (addr, clients) = (net.addr(2), format!("{}.0/24", net.subnet));
+    let (_postgres, server) = CiServer::start("postgres", &db_host, &["5432", &addr, &clients]);
     let db = fauna::service::db::create_postgres_database(&server, "fauna_hosts")
         .await
         .unwrap_or_else(|e| panic!("{server}: {e}"));
+    // moto's server (MOTO_VENV, installed by .ci/run)
+    let (_s3, endpoint) = CiServer::start("s3", &db_host, &["9000", &addr]);
     let mut procs = Processes::new(dir.path());
+    let credentials = [
+        ("AWS_ENDPOINT_URL", endpoint.as_str()),
+        ("AWS_ACCESS_KEY_ID", "fauna-test"),
+        ("AWS_SECRET_ACCESS_KEY", "fauna-test-secret"),
+        ("AWS_REGION", "us-east-1"),
+        ("AWS_ALLOW_HTTP", "true"),
+    ];
+    procs.store = Some((
+        "s3://fauna/hosts".into(),
+        credentials
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .into(),
+    ));
     let api_host = net.host("api", 10);
     let listen = format!("{}:8080", net.addr(10));
     let tokens = tokens.to_str().unwrap();
     let args = ["--addr", &listen, "--token-file", tokens];
-    let base = procs.api(Some(&api_host), "api", &db, &data, &args);
+    let api_data = data("api").display().to_string();
+    let base = procs.api(Some(&api_host), "api", &db, &api_data, &args);
     assert_eq!(base, format!("http://{listen}"));
     let api = Api::new(&base).with_token("a-write-token-of-some-length");
     let workers = ["worker-1", "worker-2", "worker-3"];
     for (k, name) in (1..).zip(workers) {
         let host = net.host(&format!("w{k}"), 10 + k);
-        procs.worker(Some(&host), name, &db, &data);
+        let worker_data = data(name).display().to_string();
+        procs.worker(Some(&host), name, &db, &worker_data);
     }
 
     let tid = api.upload_template("quad", TARGET_TETS).await["id"]
@@ -532,6 +582,13 @@ async fn an_api_and_three_workers_on_hosts_of_their_own_run_thirty_jobs() {
     procs.child(victim).wait().unwrap();
     let runs = all_succeed(&api, &ids).await;
     assert!(runs[0] >= 2, "the killed job was re-run");
+    for name in ["api"].into_iter().chain(workers) {
+        assert_eq!(
+            kept_outside_tmp(&data(name)),
+            Vec::<String>::new(),
+            "{name}"
+        );
+    }
     same_as_on_a_single_server(&mut procs, dir.path(), &api, &ids, &bodies).await;
 }
 

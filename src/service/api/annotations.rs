@@ -226,10 +226,10 @@ pub async fn put_photo(
             format!("the body is not a {content_type} file"),
         ));
     }
-    let st = state.0.clone();
-    let bytes = body.clone();
-    let (file, sha256) =
-        blocking(move || st.store.put_photo(&template, id, &bytes, extension)).await??;
+    let (file, sha256) = state
+        .store
+        .put_photo(&template, id, &body, extension)
+        .await?;
     let row = PhotoRow {
         annotation_set_id: id,
         image_id,
@@ -242,7 +242,7 @@ pub async fn put_photo(
     let replaced = photos::put(&mut tx, &row).await?;
     tx.commit().await?;
     if let Some(old) = replaced {
-        state.store.remove_file(&old);
+        state.store.remove_file(&old).await;
     }
     Ok((
         StatusCode::CREATED,
@@ -270,8 +270,7 @@ pub async fn photo(
                 format!("no photo of image {image_id:?} in annotation set {id}"),
             )
         })?;
-    let st = state.0.clone();
-    let bytes = blocking(move || st.store.read_checked(&row.file, &row.sha256)).await??;
+    let bytes = state.store.read_checked(&row.file, &row.sha256).await?;
     let content_type = PHOTO_FORMATS
         .into_iter()
         .map(|(t, _, _)| t)

@@ -34,6 +34,10 @@ pub async fn readyz(state: AppStateRef) -> ApiResult<axum::Json<Status>> {
         .ready()
         .await
         .map_err(|e| not_ready(e.to_string()))?;
+    state.store.ready().await.map_err(|e| {
+        not_ready(format!("the file store does not answer: {e}"))
+            .details(json!({ "reason": "store_unreachable" }))
+    })?;
     let disks = [
         Some(("data directory", state.config.data_dir.as_path())),
         state.config.db.local_dir().map(|dir| ("database", dir)),

@@ -524,6 +524,6 @@ pub async fn result_file(
             format!("job {id} has no result file {name:?}"),
         ));
     }
-    let bytes = tokio::fs::read(state.store.path(&dir).join(&name)).await?;
+    let bytes = state.store.get(&format!("{dir}/{name}")).await?;
     Ok(file_response(bytes, content_type_of(&name)))
 }

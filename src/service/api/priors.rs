@@ -101,12 +101,12 @@ pub async fn create(state: AppStateRef, Json(body): Json<CreatePrior>) -> ApiRes
         .find(|f| f.name == "stiffness.json")
         .ok_or_else(|| ApiError::internal("the job has no stiffness.json"))?;
     let source = format!("{dir}/stiffness.json");
-    let bytes = state.store.read_checked(&source, &file.sha256)?;
+    let bytes = state.store.read_checked(&source, &file.sha256).await?;
     let tets = serde_json::from_slice::<crate::fit::output::StiffnessFile>(&bytes)
         .map_err(ApiError::internal)?
         .tets
         .len();
-    let (path, sha256) = state.store.put_prior(&bytes)?;
+    let (path, sha256) = state.store.put_prior(&bytes).await?;
     let row = PriorRow {
         id: 0,
         species: body.species,
@@ -170,7 +170,7 @@ pub async fn show(state: AppStateRef, Path(id): Path<i64>) -> ApiResult<axum::Js
 
 pub async fn stiffness(state: AppStateRef, Path(id): Path<i64>) -> ApiResult<Response> {
     let p = find(&state, id).await?;
-    let bytes = state.store.read_checked(&p.file, &p.sha256)?;
+    let bytes = state.store.read_checked(&p.file, &p.sha256).await?;
     Ok(file_response(bytes, "application/json"))
 }
 

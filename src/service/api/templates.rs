@@ -398,7 +398,7 @@ pub async fn create(
     };
     let mut tx = state.db.write().await?;
     let id = templates::insert(&mut tx, &row).await?;
-    let relative = state.store.commit_template(dir, id)?;
+    let relative = state.store.put_template(dir, id).await?;
     templates::set_dir(&mut tx, id, &relative).await?;
     tx.commit().await?;
     state.store.cache(id, prepared);
@@ -445,7 +445,7 @@ pub async fn show(state: AppStateRef, Path(id): Path<i64>) -> ApiResult<axum::Js
 
 async fn stored_file(state: &AppStateRef, id: i64, name: &'static str) -> ApiResult<Response> {
     let t = find(state, id).await?;
-    let bytes = tokio::fs::read(state.store.path(&t.dir).join(name)).await?;
+    let bytes = state.store.get(&format!("{}/{name}", t.dir)).await?;
     Ok(file_response(bytes, super::content_type_of(name)))
 }
 
@@ -475,9 +475,9 @@ pub async fn delete(state: AppStateRef, Path(id): Path<i64>) -> ApiResult<Status
         Ok(jobs) => {
             tx.commit().await?;
             state.store.forget(id);
-            state.store.remove(&t.dir);
+            state.store.remove_under(&t.dir).await;
             for job in jobs {
-                state.store.remove(&format!("jobs/{job}"));
+                state.store.remove_under(&format!("jobs/{job}")).await;
             }
             Ok(StatusCode::NO_CONTENT)
         }
