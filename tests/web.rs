@@ -33,6 +33,10 @@ fn the_web_ui_goes_from_a_template_to_a_stored_prior_in_chromium() {
             e2e.join("node_modules/playwright-core"),
             "playwright-core (npm ci in web/e2e)",
         ),
+        (
+            e2e.join("node_modules/axe-core"),
+            "axe-core (npm ci in web/e2e)",
+        ),
     ]
     .into_iter()
     .filter(|(path, _)| !path.exists())

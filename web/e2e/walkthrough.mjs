@@ -8,14 +8,23 @@
 // image's fitted mesh over its photo; the charts, progress and times of a
 // job, the stiffness legend of Results and Priors, counts and sizes in
 // words; forms that check themselves before sending (mode `prior` without a
-// prior, a prior without a species) and a server error shown in words. Any
-// console error or page error fails it.
+// prior, a prior without a species, half-finished pairs) and a server error
+// shown in words; Annotate's draft kept across leaving the tab and a reload,
+// each photo's template view, a question before unsaved work is dropped;
+// regions named by what they are, with a colour key, a left/right cue and a
+// note on a click beside the mesh; a line of help on every parameter, mode
+// and metric; "Download all" as one ZIP; the keyboard; and, on every view,
+// axe-core (no serious or critical violations) and the layout at 1280×800
+// and 1920×1080. Any console error or page error fails it.
 // Used by run.mjs (the test) and screenshots.mjs (docs/screenshots/).
 
 import { chromium } from 'playwright-core';
+import { createHash } from 'node:crypto';
+import { createRequire } from 'node:module';
 import { mkdtempSync, readFileSync, rmSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join } from 'node:path';
+import { crc32 } from 'node:zlib';
 
 /** Chromium's flags here: no sandbox (root in a container), no GPU (SwiftShader WebGL), no network chatter. */
 const ARGS = [
@@ -26,6 +35,9 @@ const ARGS = [
 /** Clicks per annotated photo: more than the 6 needed, few enough to be quick. */
 const PAIRS_PER_PHOTO = 10;
 
+/** axe-core, injected into the page to check each view. */
+const AXE = readFileSync(createRequire(import.meta.url).resolve('axe-core/axe.min.js'), 'utf8');
+
 function readObj(path) {
   const positions = [];
   const faces = [];
@@ -35,6 +47,19 @@ function readObj(path) {
     else if (tag === 'f') faces.push(rest.map((r) => Number(r.split('/')[0]) - 1));
   }
   return { positions, faces };
+}
+
+/** The files of a ZIP archive of stored (uncompressed) files, read by their local headers: `[{name, bytes, crc}]`. */
+function unzip(buffer) {
+  const entries = [];
+  for (let at = 0; buffer.readUInt32LE(at) === 0x04034b50;) {
+    const [crc, size, nameLength, extra] = [buffer.readUInt32LE(at + 14), buffer.readUInt32LE(at + 18), buffer.readUInt16LE(at + 26), buffer.readUInt16LE(at + 28)];
+    check(buffer.readUInt16LE(at + 8) === 0, 'the ZIP stores its files');
+    const start = at + 30 + nameLength + extra;
+    entries.push({ name: buffer.toString('utf8', at + 30, at + 30 + nameLength), bytes: buffer.subarray(start, start + size), crc });
+    at = start + size;
+  }
+  return entries;
 }
 
 function check(condition, message) {
@@ -228,6 +253,116 @@ async function checkPlurals(page, view) {
   const options = await page.$$eval('#view option', (os) => os.map((o) => o.textContent).join('\n'));
   const wrong = `${text}\n${options}`.match(WRONG_PLURAL);
   check(!wrong, `${view} pluralises its counts (${wrong?.[0]})`);
+}
+
+/** axe-core on the view as it is: no serious or critical violations; the rest are logged. */
+async function checkAxe(page, view, log) {
+  if (!(await page.evaluate(() => Boolean(window.axe)))) await page.addScriptTag({ content: AXE });
+  const violations = await page.evaluate(async () => (await window.axe.run(document, { resultTypes: ['violations'] })).violations
+    .map((v) => ({ id: v.id, impact: v.impact, nodes: v.nodes.length, first: v.nodes[0]?.target.join(' ') })));
+  const bad = violations.filter((v) => v.impact === 'serious' || v.impact === 'critical');
+  check(!bad.length, `${view} has no serious or critical accessibility violations (${JSON.stringify(bad)})`);
+  log(`${view}: axe-core, 0 serious or critical violations${violations.length ? `, others: ${violations.map((v) => `${v.id} (${v.impact})`).join(', ')}` : ''}`);
+}
+
+/**
+ * The view at 1280×800 and at 1920×1080: no horizontal scrollbar on the page
+ * or its panes, every control of the side column inside it, and the elements
+ * of `inView` (selectors) within the window; back to the window it had.
+ */
+async function checkLayout(page, view, inView = []) {
+  const size = page.viewportSize();
+  for (const [width, height] of [[1280, 800], [1920, 1080]]) {
+    await page.setViewportSize({ width, height });
+    const found = await page.evaluate(async (inView) => {
+      await new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)));
+      const name = (el) => el.id || el.className || el.tagName.toLowerCase();
+      const wide = [document.documentElement, ...document.querySelectorAll('#view, #view .columns, #view .side, #view .stage')]
+        .filter((el) => el.scrollWidth > el.clientWidth + 1).map((el) => {
+          const right = el.getBoundingClientRect().left + el.clientWidth;
+          const over = [...el.querySelectorAll('*')].filter((c) => c.getBoundingClientRect().right > right + 1).map(name);
+          return `${name(el)} ${el.scrollWidth} > ${el.clientWidth}: ${over.slice(0, 5).join(', ')}`;
+        });
+      const side = document.querySelector('#view .side')?.getBoundingClientRect();
+      const out = side ? [...document.querySelectorAll('#view .side :is(input, select, button, table)')].filter((el) => {
+        const r = el.getBoundingClientRect();
+        return r.width && (r.left < side.left - 1 || r.right > side.right + 1);
+      }).map((el) => `${name(el)} ${Math.round(el.getBoundingClientRect().right - side.right)} px out`) : [];
+      const hidden = inView.filter((selector) => {
+        const r = document.querySelector(selector).getBoundingClientRect();
+        return !(r.width && r.top >= 0 && r.left >= 0 && r.bottom <= innerHeight && r.right <= innerWidth);
+      });
+      return { wide, out, hidden };
+    }, inView);
+    check(!found.wide.length, `${view} at ${width}×${height} has no horizontal scrollbar (${found.wide.join(', ')})`);
+    check(!found.out.length, `${view} at ${width}×${height} keeps its controls inside the side column (${found.out.join(', ')})`);
+    check(!found.hidden.length, `${view} at ${width}×${height} shows ${found.hidden.join(', ')} without scrolling`);
+  }
+  await page.setViewportSize(size);
+}
+
+/** A view's checks shared by all: counts in words, accessibility, layout. */
+async function checkView(page, view, log, inView = []) {
+  await checkPlurals(page, view);
+  await checkAxe(page, view, log);
+  await checkLayout(page, view, inView);
+}
+
+/**
+ * Annotate's regions of the synthetic animal named by what they are (from
+ * template.obj: the rearmost vertex is the tail's tip, the lowest at the
+ * front, left or back-right are paws), and their colour key.
+ */
+async function checkRegions(page, synthDir) {
+  const p = readObj(join(synthDir, 'template.obj')).positions;
+  const lowest = (f) => p.reduce((best, q, i) => (f(q) < f(p[best]) ? i : best), 0);
+  const vertices = { tip: lowest((q) => q[2]), front: lowest((q) => q[1] - q[2]), left: lowest((q) => q[1] - q[0]), hindRight: lowest((q) => q[1] + q[0] + q[2]) };
+  const names = await page.evaluate((vs) => {
+    const r = window.faunaAnnotate.regions();
+    return Object.fromEntries(Object.entries(vs).map(([k, v]) => [k, r.names[r.label[v]]]));
+  }, vertices);
+  const say = JSON.stringify(names);
+  check(/^tail( tip)?$/.test(names.tip), `the tail's tip is in the tail (${say})`);
+  check(/^front (left |right )?leg$/.test(names.front), `a front paw is on a front leg (${say})`);
+  check(/left leg$/.test(names.left), `a left paw is on a left leg (${say})`);
+  check(names.hindRight === 'hind right leg', `a hind right paw is on the hind right leg (${say})`);
+  const key = await page.$$eval('#region-key li', (items) => items.map((li) => ({ text: li.textContent, swatch: li.querySelector('.swatch')?.style.background })));
+  const all = await page.evaluate(() => window.faunaAnnotate.regions().names);
+  check(key.length === all.length && key.every((k, i) => k.text.startsWith(all[i]) && /^rgb/.test(k.swatch)), `the colour key lists every region with its colour (${JSON.stringify(key)})`);
+  return names;
+}
+
+/** The state of Annotate that a draft keeps: each photo's pairs, the photo shown, the template's camera. */
+const annotateState = (page) => page.evaluate(() => {
+  const a = window.faunaAnnotate;
+  return JSON.stringify({
+    photos: a.photos().map((p) => ({ id: p.id, pairs: p.pairs.map((q) => [q.target?.face, q.target?.bary, q.pixel]) })),
+    shown: a.photo()?.id, camera: a.viewer.camera(),
+  });
+});
+
+/** The template labels that face the camera: "left side", "right side". */
+const facingSides = (page) => page.evaluate(() => {
+  const { viewer } = window.faunaAnnotate;
+  return viewer.labels.filter((l) => viewer.facing(l)).map((l) => l.text).join(', ');
+});
+
+/**
+ * Tab from `from` (a selector) `count` times: the ids of the elements
+ * focused, and whether each showed a focus ring (an outline of 2 px or more).
+ */
+async function tabOrder(page, from, count) {
+  await page.focus(from);
+  const seen = [];
+  for (let i = 0; i < count; i++) {
+    await page.keyboard.press('Tab');
+    seen.push(await page.evaluate(() => {
+      const el = document.activeElement;
+      const style = getComputedStyle(el);
+      return { id: el.id || el.textContent.slice(0, 20), ring: style.outlineStyle !== 'none' && parseFloat(style.outlineWidth) >= 2 };
+    }));
+  }
+  return seen;
 }
 
 /** The stiffness legend shown: its words and numbers, and its bar's colours. */
@@ -452,6 +587,13 @@ async function fixWrongClick(page, { url, api, templateId, annotations, photos, 
   check((await redAround(page, 'faunaAnnotate', [moved]))[0].red > 50, 'the wrong click is ringed in red on the photo');
   await rows.nth(k).locator('button').click();
   check((await rows.count()) === image.clicks.length - 1, 'the wrong click is deleted');
+  // Opening another set now would drop that change: the page asks, and a No keeps it.
+  const asked = new Promise((resolve) => page.once('dialog', async (d) => { resolve(d.message()); await d.dismiss(); }));
+  await page.selectOption('#open-set', String(single.id));
+  const question = await asked;
+  check(/^Opening set #\d+ drops your unsaved work: 2 photos and \d+ pairs\. Drop it\?$/.test(question), `opening a set over unsaved work asks first (${question})`);
+  check((await rows.count()) === image.clicks.length - 1 && (await page.inputValue('#open-set')) === String(set.id), 'saying no keeps the work and the set it came from');
+  log(`robust: "${question}" — no`);
   await page.click('#save-set');
   await page.waitForSelector('#saved-set');
   const fixedId = Number(await page.getAttribute('#saved-set', 'data-set'));
@@ -530,16 +672,24 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     const templateId = await page.getAttribute('#upload-status', 'data-uploaded');
     await page.waitForSelector(`#template-viewer[data-ready="${templateId}"]`);
     check((await canvasStats(page, '#template-viewer canvas')).differ > 1000, 'the template view renders the mesh');
-    await checkPlurals(page, 'Templates');
+    // Every number of the report says what it means, and what a good value is.
+    const reportHelp = await page.$$eval('#view .caption.help', (cs) => cs.map((c) => [c.closest('tr').querySelector('th').textContent, c.textContent]));
+    check(reportHelp.length === 2 && reportHelp.every(([name, help]) => help.length > 30 && !help.includes(name)), `the report's numbers are explained (${JSON.stringify(reportHelp)})`);
+    check((await page.textContent('#template-tets-help')).includes('1000 to 3000'), 'target tets says what a usual value is');
+    await checkView(page, 'Templates', log);
     await shot(page, 'templates');
 
     log('annotate: photos and click pairs');
     await page.goto(`${url}/#/annotate?template=${templateId}`);
     await page.waitForSelector(`#annotate-viewer[data-ready="${templateId}"]`);
+    check(await page.isVisible('#photo-placeholder'), 'before a photo is added the photo pane says how to add one');
+    const regionNames = await checkRegions(page, synthDir);
+    log(`annotate: regions ${JSON.stringify(regionNames)}`);
     const photos = await renderPhotos(page, synthDir, images);
     await page.setInputFiles('#photo-file', photos);
-    await page.waitForFunction((n) => window.faunaAnnotate?.photos().length === n, images.length);
-    await page.keyboard.press('n'); // the first photo (from the last one added)
+    await page.waitForFunction((n) => window.faunaAnnotate?.photos().length === n && document.querySelector('#annotate-photo').dataset.photo, images.length);
+    check((await page.getAttribute('#annotate-photo', 'data-photo')) === images[0].id && !(await page.isVisible('#photo-placeholder')), 'adding photos opens the first of them');
+    const cameras = {};
     for (const image of images) {
       await page.waitForSelector(`#annotate-photo[data-photo="${image.id}"]`);
       const status = await page.textContent('#preview-status');
@@ -559,11 +709,20 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
         };
         return inside && [[0, 0], [0.5, 0], [-0.5, 0], [0, 0.5], [0, -0.5]].every(([dx, dy]) => near(dx, dy)) ? s : null;
       }, image.clicks[k]);
+      if (image === images[0]) {
+        // A click beside the animal: a note says so, and no pair is made.
+        const box = await page.locator('#annotate-viewer').boundingBox();
+        await page.mouse.click(box.x + 6, box.y + 6);
+        const miss = await page.textContent('#template-miss');
+        check(miss.startsWith('That click missed the template') && !(await page.locator('#pair-list tbody tr').count()), `a click beside the template says so (${miss})`);
+      }
       let pairs = 0;
       const used = new Set();
       const placed = [];
       for (const side of [0, 1]) {
+        // The viewer starts on the animal's left (+x); half a turn shows its right.
         if (side) await orbitHalfTurn(page);
+        if (image === images[0]) check((await facingSides(page)) === (side ? 'right side' : 'left side'), `the template says which side is shown (${await facingSides(page)})`);
         for (const [k, c] of image.clicks.entries()) {
         if (pairs === PAIRS_PER_PHOTO) break;
         if (used.has(k) || !(await visible(k))) continue;
@@ -581,24 +740,80 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
       }
       check(pairs === PAIRS_PER_PHOTO, `${image.id}: ${PAIRS_PER_PHOTO} synthetic clicks are visible in the template view`);
       await page.waitForFunction((n) => document.querySelector('#pair-counter').textContent.startsWith(`${n} pairs`), PAIRS_PER_PHOTO);
+      check((await page.textContent('#template-miss')) === '', 'the note on a missed click goes with the next pick');
+      // The pair table names each point's region, the key ticks the regions clicked.
+      const cells = await page.$$eval('#pair-list tbody tr', (rows) => rows.map((r) => r.cells[1].textContent));
+      const named = await page.evaluate(() => window.faunaAnnotate.regions().names);
+      check(cells.length === PAIRS_PER_PHOTO && cells.every((c) => named.includes(c)), `the pair table names the regions (${cells.join(', ')})`);
+      const key = await page.$$eval('#region-key li', (items) => items.map((li) => [li.className, li.textContent]));
+      check(key.every(([done, text]) => (done === 'done') === text.endsWith(' ✓')) && key.filter(([done]) => done).length === new Set(cells).size, `the key ticks the regions with pairs (${JSON.stringify(key)})`);
       if (image === images[0]) {
         await previewFollowsClicks(page, placed, { log });
         await shot(page, 'annotate');
-        // Saving now: the server's 422 names the photo without clicks, and the page shows it.
+        // A template point without its pixel: Save lists it in words and sends nothing; once it is deleted, Save sends.
+        const posts = countRequests(page, 'POST', `/v1/templates/${templateId}/annotations`);
+        let spare = null;
+        for (const k of image.clicks.keys()) if (!used.has(k) && (spare = await visible(k))) break;
+        check(spare, 'a template point is left to click');
+        await page.mouse.click(spare.x, spare.y);
+        await page.waitForFunction((n) => document.querySelectorAll('#pair-list tbody tr').length === n, PAIRS_PER_PHOTO + 1);
+        const open = await page.textContent(`#pair-list tbody tr:nth-child(${PAIRS_PER_PHOTO + 1}) td:nth-child(3)`);
+        check(open === '— (click the photo)', `the half-finished pair says in words what it lacks (${open})`);
+        await page.click('#save-set');
+        const half = await page.textContent('#half-pairs');
+        check(new RegExp(`${image.id}, pair ${PAIRS_PER_PHOTO + 1}: a template point \\([a-z0-9 ]+\\) without its photo pixel`).test(half) && posts.count() === 0, `the half-finished pair is listed and nothing sent (${half})`);
+        check((await page.textContent('#save-set')) === 'Save, dropping 1 half-finished pair', 'Save says it would drop it');
+        await page.keyboard.press('Delete');
+        check((await page.textContent('#save-set')) === 'Save annotation set', 'once it is deleted, Save is plain again');
+        // Saving now: the server's 422 names the photo without clicks, and the page shows it in words.
         expected.push(422);
         await page.click('#save-set');
         await page.waitForSelector('#save-result .error');
-        check(!expected.length, 'the save was refused with 422');
+        check(!expected.length && posts.count() === 1, 'the save was refused with 422');
+        posts.stop();
+        const refusal = await page.textContent('#save-result .error');
+        check(refusal.includes(`${images[1].id}: `) && !/\d+ problems/.test(refusal), `the refusal names the photo in words (${refusal})`);
         const tab = await page.textContent(`#photo-tabs button:nth-child(2)`);
         check(tab.includes('⚠'), `the photo without clicks is marked (${tab})`);
+        log(`annotate: a half-finished pair: "${half}"; the refusal: "${refusal}"`);
+
+        // Kept work: leaving Annotate and coming back, then reloading, keep the photos, pairs and template view.
+        await page.evaluate(() => window.faunaAnnotate.kept());
+        const kept = await annotateState(page);
+        await page.click('nav a[data-view="jobs"]');
+        await page.waitForSelector('#job-template');
+        await page.click('nav a[data-view="annotate"]');
+        await page.waitForFunction((n) => window.faunaAnnotate?.photos().length === n && document.querySelector('#annotate-viewer').dataset.ready, images.length);
+        check((await annotateState(page)) === kept, `leaving Annotate and coming back keeps the work (${kept.slice(0, 200)}…)`);
+        await page.evaluate(() => window.faunaAnnotate.kept());
+        await page.reload();
+        await page.waitForFunction((n) => window.faunaAnnotate?.photos().length === n && document.querySelector('#annotate-viewer').dataset.ready, images.length);
+        check((await annotateState(page)) === kept, 'a reload keeps the work');
+        await page.waitForSelector(`#annotate-photo[data-photo="${image.id}"]`);
+        log(`annotate: the draft survived leaving the tab and a reload (${PAIRS_PER_PHOTO} pairs, the turned view)`);
       }
-      await page.keyboard.press('n');
+      cameras[image.id] = await page.evaluate(() => window.faunaAnnotate.viewer.camera());
+      if (image !== images[images.length - 1]) await page.keyboard.press('n');
     }
+    // Each photo shows the template as it was last seen with it.
+    await page.keyboard.press('p');
+    check(JSON.stringify(await page.evaluate(() => window.faunaAnnotate.viewer.camera())) === JSON.stringify(cameras[images[0].id]), 'the first photo brings back its template view');
+    await page.keyboard.press('n');
+    check(JSON.stringify(await page.evaluate(() => window.faunaAnnotate.viewer.camera())) === JSON.stringify(cameras[images[1].id]), 'the second photo brings back its own');
+    check(JSON.stringify(cameras[images[0].id]) !== JSON.stringify(cameras[images[1].id]), 'the two views differ');
+    // The keyboard: tab order through the side column with focus rings; Enter selects a pair, Escape lets it go.
+    const order = await tabOrder(page, '#annotate-template', 3);
+    check(order[0].id === 'open-set' && order[1].id === 'photo-file' && order[2].id.startsWith(images[0].id) && order.every((o) => o.ring), `Tab goes down the side column with a focus ring (${JSON.stringify(order)})`);
+    await page.focus('#pair-list tbody tr:nth-child(2)');
+    await page.keyboard.press('Enter');
+    check((await page.getAttribute('#pair-list tbody tr:nth-child(2)', 'aria-selected')) === 'true', 'Enter selects the focused pair');
+    await page.keyboard.press('Escape');
+    check((await page.getAttribute('#pair-list tbody tr:nth-child(2)', 'aria-selected')) === 'false', 'Escape lets it go');
+    await checkView(page, 'Annotate', log, ['#save-set']);
     await page.fill('#set-name', 'e2e');
     await page.click('#save-set');
     await page.waitForSelector('#saved-set');
     check(!(await page.textContent('#photo-tabs')).includes('⚠'), 'the saved set has no issues left');
-    await checkPlurals(page, 'Annotate');
     const setId = await page.getAttribute('#saved-set', 'data-set');
 
     log('jobs: a short proposed fit');
@@ -613,6 +828,15 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     check(priorNote.startsWith('Mode prior needs a prior') && (await page.getAttribute('#job-prior', 'aria-invalid')) === 'true', `mode prior without a prior says so next to the field (${priorNote})`);
     await page.selectOption('#job-mode', 'proposed');
     check((await page.textContent('#job-prior-note')) === '', 'the note goes once the mode needs no prior');
+    // Each parameter and mode says in a line what it does (not its name again).
+    const help = await page.$$eval('#view .param', (ps) => ps.map((p) => [p.querySelector('label').textContent, p.querySelector('.caption').textContent]));
+    check(help.length === 8 && help.every(([name, line]) => line.length > 30 && !line.startsWith(name)), `every parameter is explained (${JSON.stringify(help)})`);
+    const modes = [];
+    for (const m of ['unbounded', 'uniform', 'prior', 'proposed']) {
+      await page.selectOption('#job-mode', m);
+      modes.push(await page.textContent('#job-mode-help'));
+    }
+    check(new Set(modes).size === 4 && modes.every((m) => m.length > 30), `every mode is explained (${modes.join(' | ')})`);
     await page.fill('#param-steps', '3');
     await page.fill('#param-max_iter', '3');
     check(await page.isChecked('#param-robust'), 'robust clicks are on by default');
@@ -647,7 +871,11 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     check(Math.abs(took - wall) <= 0.006 * wall + 0.001 && took * 1.006 >= steps, `the caption gives the job's time (${caption}; ${wall} s from start to end, ${steps} s in the steps)`);
     check(caption.includes(words[words.length - 1]), `the caption says how the last step stopped (${caption})`);
     log(`jobs: ${seen.length} progress changes agreed; ${caption}`);
-    await checkPlurals(page, 'Jobs');
+    const columns = await page.$$eval('#job-columns dt', (dts) => dts.map((dt) => [dt.textContent, dt.nextElementSibling.textContent]));
+    const heads = await page.$$eval('#job-detail thead th', (ths) => ths.map((th) => th.textContent));
+    check(JSON.stringify(columns.map(([name]) => name)) === JSON.stringify(heads) && columns.every(([, line]) => line.length > 10), `every column of the progress table is explained (${JSON.stringify(columns)})`);
+    check(columns.find(([name]) => name === 'reproj. px')[1].includes('a few pixels is good'), 'the RMSE column says what a good value is');
+    await checkView(page, 'Jobs', log);
     await shot(page, 'jobs');
 
     log('results: 3D view, overlay, toggles, prior');
@@ -691,7 +919,17 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
       const [want, scale] = f.bytes < 1e3 ? [f.bytes === 1 ? 'byte' : 'bytes', 1] : f.bytes < 1e6 ? ['kB', 1e3] : ['MB', 1e6];
       return name === f.name && unit === want && Math.abs(Number(number) * scale - f.bytes) <= 0.005 * f.bytes;
     }), `the downloads say their sizes in kB and MB (${sizes.join(', ')})`);
-    await checkPlurals(page, 'Results');
+    const described = await page.$$eval('#downloads tr', (rows) => rows.map((r) => r.cells[1].textContent));
+    check(described.every((d) => d.length > 10), `every download says what it holds (${described.join('; ')})`);
+    // "Download all": one ZIP holding every file as the index lists it.
+    const [archive] = await Promise.all([page.waitForEvent('download'), page.click('#download-all')]);
+    const entries = unzip(readFileSync(await archive.path()));
+    const same = entries.length === index.files.length && index.files.every((f, i) => entries[i].name === f.name && entries[i].bytes.length === f.bytes
+      && createHash('sha256').update(entries[i].bytes).digest('hex') === f.sha256 && entries[i].crc === crc32(entries[i].bytes));
+    check(archive.suggestedFilename() === `fauna-job-${job.id}.zip` && same, `"Download all" saves one ZIP of every file (${archive.suggestedFilename()}: ${entries.map((e) => `${e.name} ${e.bytes.length}`).join(', ')})`);
+    const rmseLine = await page.textContent('#result-rmse');
+    check(/^reprojection RMSE [\d.]+ px: .*A few pixels is a close fit/.test(rmseLine), `the RMSE says what a good value is (${rmseLine})`);
+    await checkView(page, 'Results', log);
     await shot(page, 'results');
     await page.uncheck('#toggle-tets');
     await page.uncheck('#toggle-ghost');
@@ -710,6 +948,11 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     check((await page.textContent('#prior-species-note')) === '', 'the note goes once the species is given');
     check(await page.isDisabled('#store-prior') && (await page.textContent('#store-prior')) === 'Stored', 'the button is disabled and says stored');
     check(priorPosts.count() === 1, `a double click stored the prior once, the empty species sent nothing (${priorPosts.count()} POST /v1/priors)`);
+    // Another name is another prior: the button is back; the stored name again, and it is not.
+    await page.fill('#prior-name', 'e2e-2');
+    check(!(await page.isDisabled('#store-prior')) && (await page.textContent('#store-prior')) === 'Store as prior', 'a new name re-enables the button');
+    await page.fill('#prior-name', 'e2e');
+    check(await page.isDisabled('#store-prior') && (await page.textContent('#store-prior')) === 'Stored', 'the stored name disables it again');
     priorPosts.stop();
     log(`results: an empty species: "${speciesNote}", no request; a double click stored one prior`);
 
@@ -720,7 +963,7 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     check((await canvasStats(page, '#prior-viewer canvas')).differ > 1000, 'the prior renders on the template');
     const priorsLegend = await legendOf(page);
     check(JSON.stringify(priorsLegend) === JSON.stringify(resultsLegend), `Priors' legend is Results' (${JSON.stringify({ priorsLegend, resultsLegend })})`);
-    await checkPlurals(page, 'Priors');
+    await checkView(page, 'Priors', log);
     await shot(page, 'priors');
 
     await fixWrongClick(page, { url, api, templateId, annotations, photos, expected, log });

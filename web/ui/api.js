@@ -60,7 +60,11 @@ export async function all(path) {
 
 /** Saves a file fetched with the token (a plain link could not send it). */
 export async function download(path, name) {
-  const blob = await (await request('GET', path)).blob();
+  saveBlob(await (await request('GET', path)).blob(), name);
+}
+
+/** Offers `blob` to the user as a file `name`. */
+export function saveBlob(blob, name) {
   const url = URL.createObjectURL(blob);
   const a = Object.assign(document.createElement('a'), { href: url, download: name });
   document.body.append(a);

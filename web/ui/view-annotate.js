@@ -6,13 +6,17 @@
 // fitted points over the photo.
 // A saved set can be opened for editing (`?set=`), with the suspect clicks
 // of a job on it ringed (`&job=`). Saving posts annotations.json to the
-// template as a new set, then the photos into it.
+// template as a new set, then the photos into it. The work is kept as the
+// template's draft in the browser (drafts.js) at every change, each photo
+// with its template view; opening a set over unsaved work asks first, and
+// pairs a save would drop are listed before it does.
 
 import { ApiError, all, get, getBytes, request } from './api.js';
 import { fmt, guard, h, hashParams, options, plural, setLabel, toast } from './dom.js';
+import { keepPhotos, loadDraft, saveDraft } from './drafts.js';
 import { parseGlb } from './glb.js';
 import { PhotoView } from './photo.js';
-import { kmeans, regionColors, regionNames } from './regions.js';
+import { bodyRegions, regionColors, regionTints } from './regions.js';
 import { Viewer, clickPoint } from './viewer.js';
 
 /** The server's minimum (annotations::MIN_CLICKS): the camera has up to 8 unknowns. */
@@ -55,38 +59,42 @@ export async function mount(root) {
   const templateSelect = h('select', { id: 'annotate-template' });
   const setSelect = h('select', { id: 'open-set' });
   const editing = h('div', { class: 'caption', id: 'editing-set' });
-  const fileInput = h('input', { type: 'file', accept: 'image/png,image/jpeg,image/webp', multiple: true, id: 'photo-file' });
+  const fileInput = h('input', { type: 'file', accept: 'image/png,image/jpeg,image/webp', multiple: true, id: 'photo-file', 'aria-label': 'Add photos' });
   const drop = h('div', { class: 'drop', id: 'photo-drop' }, 'Drop photos here or ', fileInput);
   const tabs = h('div', { class: 'tabs', id: 'photo-tabs' });
   const counter = h('div', { id: 'pair-counter' });
   const previewStatus = h('span', { id: 'preview-status', dataset: { state: 'idle', count: '0' } });
   const showSurface = h('input', { type: 'checkbox', id: 'preview-surface', checked: true });
   const hint = h('div', { class: 'caption', id: 'region-hint' });
+  const regionKey = h('ul', { class: 'region-key', id: 'region-key', 'aria-label': 'body regions: colour on the template, and whether a pair is on it' });
   const pairRows = h('tbody');
   const setName = h('input', { id: 'set-name', placeholder: 'set name', size: 16 });
   const saveButton = h('button', { class: 'primary', id: 'save-set' }, 'Save annotation set');
   const saved = h('div', { id: 'save-result' });
   const templatePane = h('div', { id: 'annotate-viewer' });
   const photoPane = h('div', { id: 'annotate-photo' });
-  const templateCaption = h('div', { class: 'caption' }, 'Template: drag to orbit, right/shift-drag to pan, wheel to zoom, click to place a point.');
+  const templateCaption = h('div', { class: 'caption' }, 'Template: drag to orbit, right/shift-drag to pan, wheel to zoom, click to place a point. "left side" and "right side" are the animal\'s own.');
+  const missNote = h('div', { class: 'caption warn', id: 'template-miss', role: 'status' });
   const photoCaption = h('div', { class: 'caption' }, 'Photo: drag to pan, wheel to zoom, click to place a pixel, drag a marker to move it.');
   root.append(h('div', { class: 'columns' },
     h('div', { class: 'side' },
       h('h2', {}, 'Annotate'),
-      h('div', { class: 'panel' }, h('label', {}, 'Template', templateSelect), h('label', {}, 'Set', setSelect), editing, drop, tabs, counter, hint),
-      h('table', { class: 'pairs', id: 'pair-list' }, h('thead', {}, h('tr', {}, h('th', {}, '#'), h('th', {}, 'template'), h('th', {}, 'pixel'), h('th', {}, 'region'), h('th', {}))), pairRows),
+      h('div', { class: 'panel' }, h('label', {}, 'Template', templateSelect), h('label', {}, 'Set', setSelect), editing, drop, tabs, counter, hint, regionKey),
+      h('table', { class: 'pairs', id: 'pair-list' }, h('thead', {}, h('tr', {}, h('th', {}, '#'), h('th', {}, 'template region'), h('th', {}, 'photo pixel'), h('th', {}, h('span', { class: 'sr-only' }, 'delete')))), pairRows),
       h('p', { class: 'caption' },
         h('span', { class: 'kbd' }, 'n'), '/', h('span', { class: 'kbd' }, 'p'), ' next/previous photo, ',
         h('span', { class: 'kbd' }, 'u'), ' or ', h('span', { class: 'kbd' }, 'Ctrl+Z'), ' undo, ',
         h('span', { class: 'kbd' }, 'Delete'), ' delete the selected (or last) pair, ',
-        h('span', { class: 'kbd' }, 'Esc'), ' deselect. Select a pair, then click to move its point.'),
-      h('div', { class: 'panel' }, setName, ' ', saveButton, saved)),
+        h('span', { class: 'kbd' }, 'Esc'), ' deselect. Select a pair (click it, or Tab to it and press ', h('span', { class: 'kbd' }, 'Enter'), '), then click to move its point.'),
+      h('div', { class: 'panel save' }, h('label', {}, 'Set name', setName), ' ', saveButton, saved)),
     h('div', { class: 'stage' },
-      h('div', {}, templateCaption, templatePane),
+      h('div', {}, templateCaption, missNote, templatePane),
       h('div', {}, photoCaption, h('div', { class: 'caption preview' }, h('label', {}, showSurface, 'surface'), previewStatus), photoPane))));
 
   const viewer = new Viewer(templatePane);
   const photoView = new PhotoView(photoPane);
+  const placeholder = h('div', { class: 'placeholder', id: 'photo-placeholder' }, 'No photo yet: drop photos here, or choose them on the left (PNG, JPEG or WebP).');
+  photoPane.append(placeholder);
   let template = null;
   let mesh = null;
   let regions = null;
@@ -94,8 +102,16 @@ export async function mount(root) {
   let current = -1;
   let selected = null;
   const undo = [];
-  /** The id of the saved set the photos and pairs were opened from. */
+  /** The id of the saved set the photos and pairs were opened from (or last saved as). */
   let openSet = null;
+  /** Whether there are changes since the set was opened or saved. */
+  let dirty = false;
+  /** The draft's last write, how many are under way, and what was last written. */
+  let writing = Promise.resolve();
+  let writes = 0;
+  let written = null;
+  /** The half-finished pairs the user agreed to drop (a key of them), by pressing Save again. */
+  let dropAgreed = null;
   /** The pending preview's timer (and its photo), the one in flight (`{photo, key, abort}`), the answers so far. */
   let previewTimer = null;
   let due = null;
@@ -116,9 +132,52 @@ export async function mount(root) {
     return regions.label[mesh.indices[3 * target.face + corner]];
   }
 
+  /** The pairs a save would drop, in words: `{key, lines}`. */
+  function halfFinished() {
+    const lines = photos.flatMap((p) => p.pairs.flatMap((q, k) => (complete(q) ? [] : [
+      `${p.id}, pair ${k + 1}: ${q.target ? `a template point (${regions.names[regionOf(q.target)]}) without its photo pixel` : 'a photo pixel without its template point'}`,
+    ])));
+    return { key: lines.join('\n'), lines };
+  }
+
+  /** The work as plain data, for the draft. */
+  function draft() {
+    if (photo()) photo().view = viewer.camera();
+    return {
+      dirty, openSet, setName: setName.value, current,
+      photos: photos.map((p) => ({
+        id: p.id, width: p.width, height: p.height, view: p.view ?? null,
+        pairs: p.pairs.map((q) => ({ target: q.target && { face: q.target.face, bary: q.target.bary }, pixel: q.pixel, suspect: q.suspect ?? null })),
+      })),
+    };
+  }
+
+  /** Writes the draft if it changed (after the write before it). */
+  function keep() {
+    if (!template) return writing;
+    const id = template.id;
+    const data = draft();
+    const key = JSON.stringify([id, data]);
+    if (key === written) return writing;
+    written = key;
+    writes += 1;
+    writing = writing.then(() => saveDraft(id, data))
+      .catch((e) => toast(`The draft could not be kept in this browser: ${e.message || e}`, 'error'))
+      .finally(() => { writes -= 1; });
+    return writing;
+  }
+
+  /** After a change of the pairs or photos. */
+  function changed() {
+    dirty = true;
+    render();
+  }
+
   function render() {
     schedulePreview();
+    keep();
     const p = photo();
+    placeholder.hidden = Boolean(p);
     tabs.replaceChildren(...photos.map((q, i) => {
       const suspects = q.pairs.filter(isSuspect).length;
       return h('button', {
@@ -137,17 +196,28 @@ export async function mount(root) {
       const missing = regions.names.filter((_, r) => !clicked.has(r));
       hint.textContent = missing.length ? `No clicks yet on: ${missing.join(', ')}` : 'Every body region has a click.';
     } else hint.textContent = '';
+    if (regions) {
+      const clicked = new Set(pairs.filter((q) => q.target).map((q) => regionOf(q.target)));
+      const tints = regionTints(regions.names.length);
+      regionKey.replaceChildren(...regions.names.map((name, r) => h('li', { class: clicked.has(r) ? 'done' : '' },
+        h('span', { class: 'swatch', style: `background: rgb(${tints[r].map((c) => Math.round(255 * c)).join(', ')})` }),
+        name, clicked.has(r) ? ' ✓' : '')));
+    }
+    if (dropAgreed !== null && dropAgreed !== halfFinished().key) {
+      dropAgreed = null;
+      saveButton.textContent = 'Save annotation set';
+    }
     const color = (q, i) => (q.error ? '#c62828' : complete(q) ? '#2e7d32' : i === selected ? '#1e88e5' : '#f57c00');
     pairRows.replaceChildren(...pairs.map((q, i) => h('tr', {
-      class: `clickable${i === selected ? ' selected' : ''}`,
+      class: `clickable${i === selected ? ' selected' : ''}`, tabindex: '0', 'aria-selected': String(i === selected),
       onclick: () => { selected = selected === i ? null : i; render(); },
+      onkeydown: (e) => { if (e.key === 'Enter' || e.key === ' ') { e.preventDefault(); e.stopPropagation(); selected = selected === i ? null : i; render(); } },
     },
     h('td', {}, String(i + 1)),
-    h('td', {}, q.target ? `face ${q.target.face}` : '—'),
-    h('td', {}, q.pixel ? `${q.pixel.x.toFixed(1)}, ${q.pixel.y.toFixed(1)}` : '—',
+    h('td', { title: q.target ? `face ${q.target.face}` : undefined }, q.target ? regions.names[regionOf(q.target)] : '— (click the template)'),
+    h('td', {}, q.pixel ? `${q.pixel.x.toFixed(1)}, ${q.pixel.y.toFixed(1)}` : '— (click the photo)',
       isSuspect(q) ? h('div', { class: 'suspect' }, `suspect, ${Math.round(q.suspect)} px`) : null),
-    h('td', {}, q.target ? regions.names[regionOf(q.target)] : ''),
-    h('td', {}, h('button', { title: 'delete', onclick: (e) => { e.stopPropagation(); deletePair(i); } }, '×')),
+    h('td', {}, h('button', { title: 'delete', 'aria-label': `delete pair ${i + 1}`, onclick: (e) => { e.stopPropagation(); deletePair(i); } }, '×')),
     q.error ? h('td', { class: 'err' }, q.error) : null)));
     // Ringed if the job (`suspect`) or the last preview (`fit`) flagged it; moving the click clears both.
     const marker = (q, i) => ({ label: i + 1, color: color(q, i), ring: i === selected, suspect: q.suspect ?? q.fit?.suspect, fitted: q.fit });
@@ -155,11 +225,14 @@ export async function mount(root) {
     photoView.setMarkers(pairs.flatMap((q, i) => (q.pixel ? [{ ...marker(q, i), ...q.pixel, draggable: true, pair: i }] : [])));
   }
 
+  /** Shows photo `i`, with the template as it was last seen with it. */
   function select(i) {
     if (!photos.length) return;
+    if (photo()) photo().view = viewer.camera();
     current = (i + photos.length) % photos.length;
     selected = null;
     const p = photo();
+    if (p.view) viewer.setCamera(p.view);
     photoView.setImage(p.image, p.width, p.height);
     photoPane.dataset.photo = p.id;
     render();
@@ -180,17 +253,21 @@ export async function mount(root) {
     else pairs.push({ target: null, pixel: null, [key]: value });
     for (const q of pairs) q.error = null;
     selected = null;
-    render();
+    changed();
   }
 
   function deletePair(i) {
     snapshot();
     photo().pairs.splice(i, 1);
     selected = null;
-    render();
+    changed();
   }
 
-  viewer.onPick = (hit) => place('target', { face: hit.face, bary: hit.bary, point: hit.point });
+  viewer.onPick = (hit) => {
+    missNote.textContent = '';
+    place('target', { face: hit.face, bary: hit.bary, point: hit.point });
+  };
+  viewer.onMiss = () => { missNote.textContent = 'That click missed the template: click on the animal itself (drag to turn it).'; };
   photoView.onClick = (pixel) => {
     const p = photo();
     if (p && (pixel.x < 0 || pixel.y < 0 || pixel.x > p.width || pixel.y > p.height)) return;
@@ -204,26 +281,33 @@ export async function mount(root) {
     pair.error = null;
     pair.suspect = null;
     pair.fit = null;
-    render();
+    changed();
   };
 
+  /** Adds photo files and shows the first of them. */
   async function addPhotos(files) {
+    const first = photos.length;
     for (const file of files) {
       let id = imageId(file.name);
       while (photos.some((p) => p.id === id)) id += '-2';
       const image = await decode(file);
       photos.push({ id, file, image, width: image.naturalWidth, height: image.naturalHeight, pairs: [], error: null });
     }
-    select(photos.length - 1);
+    if (photos.length === first) return;
+    await keepPhotos(template.id, photos);
+    dirty = true;
+    select(first);
   }
   fileInput.addEventListener('change', () => guard(() => addPhotos([...fileInput.files])));
-  drop.addEventListener('dragover', (e) => { e.preventDefault(); drop.classList.add('over'); });
-  drop.addEventListener('dragleave', () => drop.classList.remove('over'));
-  drop.addEventListener('drop', (e) => {
-    e.preventDefault();
-    drop.classList.remove('over');
-    guard(() => addPhotos([...e.dataTransfer.files].filter((f) => f.type.startsWith('image/'))));
-  });
+  for (const target of [drop, photoPane]) {
+    target.addEventListener('dragover', (e) => { e.preventDefault(); target.classList.add('over'); });
+    target.addEventListener('dragleave', () => target.classList.remove('over'));
+    target.addEventListener('drop', (e) => {
+      e.preventDefault();
+      target.classList.remove('over');
+      guard(() => addPhotos([...e.dataTransfer.files].filter((f) => f.type.startsWith('image/'))));
+    });
+  }
 
   function onKey(e) {
     if (e.target.closest('input, select, textarea') || !photo()) return;
@@ -235,7 +319,7 @@ export async function mount(root) {
       photos[last.photo].pairs = last.pairs;
       if (last.photo !== current) select(last.photo);
       selected = null;
-      render();
+      changed();
     } else if (e.key === 'Delete' || e.key === 'Backspace') {
       const i = selected ?? photo().pairs.length - 1;
       if (i >= 0) deletePair(i);
@@ -249,6 +333,15 @@ export async function mount(root) {
 
   async function save() {
     if (!photos.length) throw new Error('no photos to save');
+    const half = halfFinished();
+    if (half.lines.length && dropAgreed !== half.key) {
+      dropAgreed = half.key;
+      saveButton.textContent = `Save, dropping ${plural(half.lines.length, 'half-finished pair')}`;
+      saved.replaceChildren(h('div', { class: 'warn', id: 'half-pairs' },
+        `Not saved yet: ${half.lines.length === 1 ? 'this pair is' : 'these pairs are'} half-finished and would be dropped. Finish or delete ${half.lines.length === 1 ? 'it' : 'them'}, or press Save again to drop ${half.lines.length === 1 ? 'it' : 'them'}.`,
+        h('ul', {}, ...half.lines.map((line) => h('li', {}, line)))));
+      return;
+    }
     for (const p of photos) { p.error = null; for (const q of p.pairs) q.error = null; }
     // The click index the server reports is the index among complete pairs.
     const sent = photos.map((p) => p.pairs.filter(complete));
@@ -260,13 +353,17 @@ export async function mount(root) {
       set = await (await request('POST', path, { json: annotations })).json();
     } catch (e) {
       if (e instanceof ApiError && e.status === 422 && e.details?.issues) {
-        for (const issue of e.details.issues) {
+        const lines = e.details.issues.map((issue) => {
           const i = photos.findIndex((p) => p.id === issue.image);
-          if (i < 0) continue;
-          if (issue.click === null || issue.click === undefined) photos[i].error = issue.message;
-          else sent[i][issue.click].error = issue.message;
-        }
-        saved.replaceChildren(h('p', { class: 'error' }, `Not saved: ${e.message}`));
+          if (i < 0) return issue.message;
+          if (issue.click === null || issue.click === undefined) {
+            photos[i].error = issue.message;
+            return `${issue.image}: ${issue.message}`;
+          }
+          sent[i][issue.click].error = issue.message;
+          return `${issue.image}, pair ${photos[i].pairs.indexOf(sent[i][issue.click]) + 1}: ${issue.message}`;
+        });
+        saved.replaceChildren(h('div', { class: 'error' }, 'Not saved:', h('ul', {}, ...lines.map((line) => h('li', {}, line)))));
         render();
         return;
       }
@@ -275,6 +372,12 @@ export async function mount(root) {
     for (const p of photos.filter((q) => q.file)) {
       await request('POST', `/v1/templates/${template.id}/annotations/${set.id}/photos/${encodeURIComponent(p.id)}`, { body: p.file, type: p.file.type });
     }
+    openSet = set.id;
+    dirty = false;
+    dropAgreed = null;
+    saveButton.textContent = 'Save annotation set';
+    for (const p of photos) p.pairs = p.pairs.filter(complete);
+    editing.textContent = `Saved as set #${set.id}: saving again makes another set.`;
     await listSets();
     render();
     saved.replaceChildren(h('p', { class: 'ok', id: 'saved-set', dataset: { set: String(set.id) } },
@@ -282,12 +385,22 @@ export async function mount(root) {
       h('a', { href: `#/jobs?template=${template.id}&set=${set.id}` }, 'Start a job')));
   }
   saveButton.addEventListener('click', () => guard(save));
+  setName.addEventListener('input', () => keep());
 
   async function listSets() {
     const sets = await all(`/v1/templates/${template.id}/annotations`);
     options(setSelect, [['', 'Open saved set…'], ...sets.map((s) => [s.id, setLabel(s)])], openSet ?? '');
   }
-  setSelect.addEventListener('change', () => guard(() => setSelect.value && loadSet(setSelect.value)));
+  setSelect.addEventListener('change', () => guard(async () => {
+    if (!setSelect.value) return;
+    if (!(await loadSet(setSelect.value))) setSelect.value = String(openSet ?? '');
+  }));
+
+  /** Whether unsaved work may be dropped: there is none, or the user says so. */
+  function mayDrop(what) {
+    const pairs = photos.reduce((sum, p) => sum + p.pairs.length, 0);
+    return !dirty || !photos.length || window.confirm(`${what} drops your unsaved work: ${plural(photos.length, 'photo')} and ${plural(pairs, 'pair')}. Drop it?`);
+  }
 
   /** The annotator's target for a click of annotations.json: a `vertex` becomes a face with barycentric 1 at that corner. */
   function target(click) {
@@ -301,8 +414,24 @@ export async function mount(root) {
     return { face, bary, point: clickPoint(mesh, { face, bary }) };
   }
 
-  /** Opens saved set `id` of the template for editing; with `jobId`, marks that job's suspect clicks. */
+  /** Photos and pairs in place of the ones shown (whose object URLs are revoked), shown from photo `at`. */
+  function replacePhotos(loaded, at) {
+    for (const p of photos) if (p.image) URL.revokeObjectURL(p.image.src);
+    photos.splice(0, photos.length, ...loaded);
+    undo.length = 0;
+    current = -1;
+    saved.replaceChildren();
+    if (photos.length) select(Math.min(Math.max(0, at), photos.length - 1));
+    else render();
+  }
+
+  /**
+   * Opens saved set `id` of the template for editing, unless that would drop
+   * unsaved work the user wants kept; with `jobId`, marks that job's suspect
+   * clicks. Whether it did.
+   */
   async function loadSet(id, jobId) {
+    if (!mayDrop(`Opening set #${id}`)) return false;
     const base = `/v1/templates/${template.id}/annotations/${id}`;
     const [set, verdicts] = await Promise.all([get(base), jobId ? get(`/v1/jobs/${jobId}/results/clicks.json`) : null]);
     const loaded = await Promise.all(set.annotations.images.map(async (image) => {
@@ -318,15 +447,28 @@ export async function mount(root) {
         }),
       };
     }));
-    for (const p of photos) if (p.image) URL.revokeObjectURL(p.image.src);
-    photos.splice(0, photos.length, ...loaded);
-    undo.length = 0;
+    await keepPhotos(template.id, loaded);
     openSet = set.id;
+    dirty = false;
     setSelect.value = String(set.id);
     editing.textContent = `Editing a copy of set #${set.id}: saving makes a new set and leaves #${set.id} as it is.`;
     setName.value = `${set.name ?? `set ${set.id}`}, edited`;
-    saved.replaceChildren();
-    select(Math.max(0, photos.findIndex((p) => p.pairs.some(isSuspect))));
+    replacePhotos(loaded, loaded.findIndex((p) => p.pairs.some(isSuspect)));
+    return true;
+  }
+
+  /** The template's draft, if it has one, in place of the photos shown. */
+  async function restoreDraft() {
+    const kept = await loadDraft(template.id);
+    const loaded = await Promise.all((kept?.photos ?? []).map(async (p) => ({
+      ...p, image: p.file && (await decode(p.file)), error: null,
+      pairs: p.pairs.map((q) => ({ ...q, target: q.target && { ...q.target, point: clickPoint(mesh, q.target) } })),
+    })));
+    openSet = kept?.openSet ?? null;
+    dirty = kept?.dirty ?? false;
+    setName.value = kept?.setName ?? '';
+    editing.textContent = openSet === null ? '' : `Editing a copy of set #${openSet}: saving makes a new set and leaves #${openSet} as it is.`;
+    replacePhotos(loaded, kept?.current ?? 0);
   }
 
   /** The current photo's last preview over it (laid anew only when it changed), and its status line. */
@@ -422,18 +564,34 @@ export async function mount(root) {
     if (p === photo()) render();
   }
 
+  /** Words on the template's left and right sides (+x is the animal's left), each shown while its side faces the camera. */
+  function sideLabels() {
+    const p = mesh.positions;
+    const lo = [Infinity, Infinity, Infinity];
+    const hi = [-Infinity, -Infinity, -Infinity];
+    for (let i = 0; i < p.length; i++) {
+      lo[i % 3] = Math.min(lo[i % 3], p[i]);
+      hi[i % 3] = Math.max(hi[i % 3], p[i]);
+    }
+    const y = hi[1] + 0.08 * (hi[1] - lo[1]);
+    const z = (lo[2] + hi[2]) / 2;
+    return [
+      { text: 'left side', point: [hi[0], y, z], normal: [1, 0, 0] },
+      { text: 'right side', point: [lo[0], y, z], normal: [-1, 0, 0] },
+    ];
+  }
+
+  /** Shows template `id` with its draft (the one shown before is kept as its own). */
   async function loadTemplate(id) {
+    await keep();
     template = await get(`/v1/templates/${id}`);
     mesh = parseGlb(await getBytes(`/v1/templates/${id}/mesh.glb`));
-    const { label, centres } = kmeans(mesh.positions, REGIONS);
-    regions = { label, names: regionNames(mesh.positions, centres) };
-    viewer.set('template', { ...mesh, colors: regionColors(label, centres.length) }, { pickable: true });
+    regions = bodyRegions(mesh.positions, REGIONS);
+    viewer.set('template', { ...mesh, colors: regionColors(regions.label, regions.names.length) }, { pickable: true });
+    viewer.labels = sideLabels();
     viewer.frame('template');
     stopPreview();
-    for (const p of photos) Object.assign(p, { pairs: [], preview: null });
-    undo.length = 0;
-    openSet = null;
-    editing.textContent = '';
+    await restoreDraft();
     await listSets();
     templatePane.dataset.ready = String(id);
     render();
@@ -449,10 +607,15 @@ export async function mount(root) {
     if (params.set) await loadSet(params.set, params.job);
   } else render();
 
+  // A reload while the draft is being written: the browser asks first.
+  const onUnload = (e) => { if (writes) e.preventDefault(); };
+  window.addEventListener('beforeunload', onUnload);
   // The e2e test and the screenshot script place clicks through these.
-  window.faunaAnnotate = { viewer, photoView, photos: () => photos, photo };
+  window.faunaAnnotate = { viewer, photoView, photos: () => photos, photo, regions: () => regions, kept: () => writing };
   return () => {
+    keep();
     stopPreview();
+    window.removeEventListener('beforeunload', onUnload);
     document.removeEventListener('keydown', onKey);
     viewer.dispose();
     photoView.dispose();

@@ -8,16 +8,40 @@ import { fieldNote, fmt, guard, h, hashParams, options, plural, setLabel, toast 
 
 /**
  * The fit parameters of openapi.yaml's ParamsInput: name, `fauna fit`'s
- * default, label, and the limits of FitParams::validate that an input can
- * state (the server checks them all; tests/service keeps these equal).
+ * default, label, the limits of FitParams::validate that an input can state
+ * (the server checks them all; tests/service keeps these equal), and what
+ * it does in a line (docs/design.md §3.3–3.5).
  */
 const PARAMS = [
-  ['steps', 10, 'η steps', { min: 1, max: 1000, step: 1 }],
-  ['max_iter', 10, 'iterations per step', { min: 1, max: 100000, step: 1 }],
-  ['eps', 0.01, 'ε', {}], ['lambda', 30, 'λ', {}], ['eta_max', 0.5, 'η max', {}], ['eta_min', 0.05, 'η min', {}],
-  ['tolerance', 0.001, 'tolerance', { min: 0 }], ['uniform_max', 2, 'uniform bound', {}],
+  ['steps', 10, 'η steps', { min: 1, max: 1000, step: 1 }, 'Stages of the fit, each a little stricter than the last; more is slower and steadier.'],
+  ['max_iter', 10, 'iterations per step', { min: 1, max: 100000, step: 1 }, 'The most rounds within a stage; a stage that uses them all did not converge.'],
+  ['eps', 0.01, 'ε', {}, 'How far even the stiffest part may stretch (1% by default).'],
+  ['lambda', 30, 'λ', {}, 'How strongly the clicks pull the mesh: higher follows them more closely.'],
+  ['eta_max', 0.5, 'η max', {}, 'The first stage\'s price of softness: high keeps most of the animal stiff.'],
+  ['eta_min', 0.05, 'η min', {}, 'The last stage\'s price of softness: lower lets more parts bend.'],
+  ['tolerance', 0.001, 'tolerance', { min: 0 }, 'A stage ends early once the fit changes by less than this fraction.'],
+  ['uniform_max', 2, 'uniform bound', {}, 'Mode uniform only: the most any tet may stretch at the end (2 = twice).'],
 ];
+
+/** What each mode does, in a line. */
+const MODES = {
+  proposed: 'Learns where the animal is stiff and where it bends while fitting; the mode whose result can be stored as a prior.',
+  unbounded: 'No stiffness at all: the mesh bends wherever the clicks pull it. Quick; a baseline.',
+  uniform: 'The same stretch limit for every part, raised step by step up to the uniform bound.',
+  prior: 'Fits with the stiffness of a stored prior (learned by a proposed job on this template).',
+};
 const FINAL = ['succeeded', 'failed', 'cancelled'];
+
+/** The progress table's columns, with what each says. */
+const COLUMNS = [
+  ['step', 'the stage of the fit'], ['η', 'the price of softness in this stage (proposed)'],
+  ['iterations', 'rounds the stage took'], ['stop', 'why the stage ended'],
+  ['energy', 'what the fit minimises: lower is a better fit'],
+  ['reproj. px', 'RMSE: how far, in pixels, the fitted points lie from the clicks; a few pixels is good'],
+  ['max distortion', 'the most any tet is stretched (1 = not at all)'], ['bound', 'the stretch limit of this stage'],
+  ['flipped', 'tets turned inside out: should be 0'], ['suspect', 'clicks that disagree with the rest'],
+  ['s̄', 'the mean learned softness (0 = stiff everywhere)'],
+];
 
 /** What a progress record's `stop_reason` means. */
 const STOP_REASONS = { converged: 'converged', max_iter: 'did not converge (iteration limit)' };
@@ -31,12 +55,13 @@ export async function mount(root) {
   const templateSelect = h('select', { id: 'job-template' });
   const setSelect = h('select', { id: 'job-set' });
   const mode = h('select', { id: 'job-mode' });
-  options(mode, ['proposed', 'unbounded', 'uniform', 'prior'].map((m) => [m, m]), 'proposed');
+  options(mode, Object.keys(MODES).map((m) => [m, m]), 'proposed');
+  const modeHelp = h('div', { class: 'caption', id: 'job-mode-help' });
   const solver = h('select', { id: 'job-solver' });
   options(solver, [['', 'server default (admm)'], ['admm', 'admm'], ['sdp', 'sdp']], '');
   const prior = h('select', { id: 'job-prior' });
   const priorNote = h('div', { class: 'error', id: 'job-prior-note' });
-  const inputs = Object.fromEntries(PARAMS.map(([name, value, , limits]) => [name, h('input', { id: `param-${name}`, type: 'number', step: 'any', ...limits, value: String(value), style: 'width:80px' })]));
+  const inputs = Object.fromEntries(PARAMS.map(([name, value, , limits]) => [name, h('input', { id: `param-${name}`, type: 'number', step: 'any', ...limits, value: String(value), style: 'width:80px', 'aria-describedby': `param-${name}-help` })]));
   const squarePixels = h('input', { type: 'checkbox', id: 'param-square_pixels' });
   const robust = h('input', { type: 'checkbox', id: 'param-robust', checked: true });
   const startButton = h('button', { class: 'primary', id: 'start-job' }, 'Start job');
@@ -47,10 +72,11 @@ export async function mount(root) {
       h('h2', {}, 'Jobs'),
       h('div', { class: 'panel' },
         h('label', {}, 'Template', templateSelect), h('label', {}, 'Annotation set', setSelect),
-        h('label', {}, 'Mode', mode), h('label', {}, 'Solver', solver), h('label', {}, 'Prior', prior), priorNote,
+        h('label', {}, 'Mode', mode), modeHelp, h('label', {}, 'Solver', solver), h('label', {}, 'Prior', prior), priorNote,
         h('h3', {}, 'Parameters'),
-        ...PARAMS.map(([name, , label]) => h('label', { title: name }, label, inputs[name])),
+        ...PARAMS.map(([name, , label, , help]) => h('div', { class: 'param' }, h('label', { title: name }, label, inputs[name]), h('div', { class: 'caption', id: `param-${name}-help` }, help))),
         h('label', {}, squarePixels, 'square pixels'),
+        h('div', { class: 'caption' }, 'The camera scales width and height alike: for photos whose pixels are not stretched, when a fit comes out squashed.'),
         h('label', {}, robust, 'Robust clicks'),
         h('div', { class: 'caption' }, 'Finds clicks that disagree with the rest, leaves them out of the fit and flags them for you to fix.'),
         h('p', {}, startButton)),
@@ -76,7 +102,9 @@ export async function mount(root) {
       : none ? 'Mode prior needs a prior of this template, and it has none yet: store one from the Results of a proposed job.'
         : 'Mode prior needs a prior: choose one.');
   }
-  mode.addEventListener('change', checkPrior);
+  const showMode = () => { modeHelp.textContent = MODES[mode.value]; };
+  showMode();
+  mode.addEventListener('change', () => { showMode(); checkPrior(); });
   prior.addEventListener('change', checkPrior);
 
   startButton.addEventListener('click', () => guard(async () => {
@@ -142,7 +170,8 @@ export async function mount(root) {
       h('div', { class: 'caption' }, `template #${job.template_id}, set #${job.annotation_set_id}, mode ${job.mode}, solver ${job.solver}${job.prior_id ? `, prior #${job.prior_id}` : ''}, ${job.params.robust ? 'robust clicks' : 'every click trusted'}`),
       bar, step, error, h('p', {}, cancel, ' ', results)),
     h('div', { class: 'charts' }, energy, distortion),
-    h('table', {}, h('thead', {}, h('tr', {}, ...['step', 'η', 'iterations', 'stop', 'energy', 'reproj. px', 'max distortion', 'bound', 'flipped', 'suspect', 's̄'].map((t) => h('th', {}, t)))), table));
+    h('table', {}, h('thead', {}, h('tr', {}, ...COLUMNS.map(([t, help]) => h('th', { title: help }, t)))), table),
+    h('details', { id: 'job-columns' }, h('summary', {}, 'What the columns mean'), h('dl', {}, ...COLUMNS.flatMap(([t, help]) => [h('dt', {}, t), h('dd', {}, help)]))));
 
     function update() {
       status.textContent = job.status;

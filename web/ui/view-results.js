@@ -6,12 +6,31 @@
 // with cameras.json) and the suspect clicks ringed; "fix suspect clicks" (in
 // Annotate), downloads and "store as prior".
 
-import { all, download, get, getBytes, post, request } from './api.js';
+import { all, download, get, getBytes, post, request, saveBlob } from './api.js';
 import { fieldNote, fileSize, fmt, guard, h, hashParams, options, plural, toast } from './dom.js';
 import { parseGlb } from './glb.js';
 import { heatColors, heatLegend } from './heat.js';
 import { PhotoView, project } from './photo.js';
 import { Viewer, clickPoint, tetEdges } from './viewer.js';
+import { zip } from './zip.js';
+
+/** What a file of a fit's results holds (docs/design.md §2), in a line. */
+const FILES = {
+  'report.json': 'the fit in numbers: mode, parameters, energies, distortion, time',
+  'stiffness.json': 'the learned stiffness per tet: what a prior keeps',
+  'stiffness.glb': 'the template at rest coloured by stiffness (3D, glTF)',
+  'cameras.json': 'each photo\'s fitted camera and its RMSE',
+  'clicks.json': 'each click with where the fit puts it, and whether it is suspect',
+  'progress.jsonl': 'one line per step of the fit, as in Jobs',
+};
+function describe(name) {
+  if (FILES[name]) return FILES[name];
+  const id = name.replace(/\.(glb|obj|tets\.json)$/, '');
+  if (name.endsWith('.tets.json')) return `the fitted tet mesh of ${id}`;
+  if (name.endsWith('.glb')) return `the fitted surface of ${id}, coloured by stiffness (3D, glTF)`;
+  if (name.endsWith('.obj')) return `the fitted surface of ${id} (OBJ)`;
+  return '';
+}
 
 export async function mount(root) {
   const jobSelect = h('select', { id: 'results-job' });
@@ -71,12 +90,23 @@ export async function mount(root) {
     const nameNote = h('div', { class: 'error', id: 'prior-name-note' });
     const storePrior = h('button', { class: 'primary', id: 'store-prior' }, 'Store as prior');
     const priorResult = h('div', { id: 'prior-result' });
+    /** The species and name last stored: the button is for another pair of them. */
+    let stored = null;
+    const sameAsStored = () => stored && stored.species === species.value.trim() && stored.name === priorName.value.trim();
+    const onEdit = () => {
+      if (!stored) return;
+      storePrior.disabled = sameAsStored();
+      storePrior.textContent = storePrior.disabled ? 'Stored' : 'Store as prior';
+    };
+    species.addEventListener('input', onEdit);
+    priorName.addEventListener('input', onEdit);
     storePrior.addEventListener('click', () => guard(async () => {
+      if (sameAsStored()) return;
       const body = { job_id: job.id, species: species.value.trim(), name: priorName.value.trim() };
       const speciesOk = fieldNote(species, speciesNote, body.species ? '' : 'Say which species this prior is for.');
       const nameOk = fieldNote(priorName, nameNote, body.name ? '' : 'Give the prior a name.');
       if (!speciesOk || !nameOk) return;
-      // Disabled while the request runs, and for good once it succeeds: a prior is stored once.
+      // Disabled while the request runs, and once it succeeds until the species or name changes: a prior is stored once.
       storePrior.disabled = true;
       let prior;
       try {
@@ -85,6 +115,7 @@ export async function mount(root) {
         storePrior.disabled = false;
         throw e;
       }
+      stored = { species: body.species, name: body.name };
       storePrior.textContent = 'Stored';
       toast(`Stored prior ${prior.species}/${prior.name}`);
       priorResult.replaceChildren(h('p', { class: 'ok', id: 'stored-prior' }, `Stored prior #${prior.id}. `, h('a', { href: `#/priors?species=${encodeURIComponent(prior.species)}` }, 'Priors')));
@@ -97,11 +128,20 @@ export async function mount(root) {
         h('div', {}, h('label', {}, showTets, 'tets'), h('label', {}, showGhost, 'template ghost'), h('label', {}, atRest, 'stiffness on the template'), h('label', {}, onPhoto, 'fitted mesh on the photo')),
         h('p', {}, fixSuspects, ' ', h('span', { class: 'caption' }, 'opens the set in Annotate; saving there makes a new set'))),
       h('div', { class: 'panel' }, h('h3', {}, 'Downloads'),
-        h('div', { id: 'downloads' }, ...index.files.map((f) => h('button', { onclick: () => guard(() => download(`${base}/${f.name}`, f.name)) }, `${f.name} (${fileSize(f.bytes)})`), ' '))),
+        h('table', { id: 'downloads' }, h('tbody', {}, ...index.files.map((f) => h('tr', {},
+          h('td', {}, h('button', { onclick: () => guard(() => download(`${base}/${f.name}`, f.name)) }, `${f.name} (${fileSize(f.bytes)})`)),
+          h('td', { class: 'caption' }, describe(f.name)))))),
+        h('p', {}, h('button', {
+          id: 'download-all',
+          onclick: () => guard(async () => {
+            const files = await Promise.all(index.files.map(async (f) => ({ name: f.name, bytes: new Uint8Array(await getBytes(`${base}/${f.name}`)) })));
+            saveBlob(zip(files), `fauna-job-${id}.zip`);
+          }),
+        }, `Download all as fauna-job-${id}.zip (${plural(index.files.length, 'file')}, ${fileSize(index.files.reduce((sum, f) => sum + f.bytes, 0))})`))),
       h('div', { class: 'panel' }, h('h3', {}, 'Store as prior'),
         proposed ? h('div', {}, h('label', {}, 'Species', species), speciesNote, h('label', {}, 'Name', priorName), nameNote, h('p', {}, storePrior), priorResult) : h('p', { class: 'muted' }, 'Only a proposed job learns a stiffness prior.')));
 
-    viewer.set('ghost', ghost, { color: [0.6, 0.6, 0.6], alpha: 0.25, visible: false });
+    viewer.set('ghost', ghost, { color: [0.3, 0.4, 0.55], alpha: 0.45, visible: false });
     viewer.set('rest', { ...rest, colors }, { visible: false });
     let framed = false;
     /** The image shown: its fitted surface over the photo. */
@@ -138,7 +178,7 @@ export async function mount(root) {
         : image.clicks.map((c, k) => ({ k, click: { x: c.x, y: c.y }, fitted: project(camera, clickPoint(deformed, c)), suspect: null }));
       photoView.setMarkers(rows.map((r) => ({ ...r.click, label: r.k + 1, color: '#2e7d32', suspect: r.suspect, fitted: r.fitted })));
       photoCaption.textContent = `${picture ? 'photo' : 'no photo stored'}: the fitted mesh (violet), clicks (green, numbered), where the fit puts them (blue dots)${fit ? ', suspect clicks in red rings with how far off they are' : ''}`;
-      rmse.textContent = `reprojection RMSE ${fmt(camera.reprojection_rmse_px)} px`;
+      rmse.textContent = `reprojection RMSE ${fmt(camera.reprojection_rmse_px)} px: the typical distance from a click to where the fit puts it. A few pixels is a close fit; tens mean the fit, or some clicks, are off.`;
       const flagged = rows.filter((r) => r.suspect !== null).length;
       suspects.textContent = fit ? plural(flagged, 'suspect click') : '';
       suspects.className = flagged ? 'warn' : 'caption';

@@ -8,10 +8,10 @@ import { Viewer } from './viewer.js';
 
 export async function mount(root) {
   let viewer = null;
-  const file = h('input', { type: 'file', accept: '.obj,.off,.ply,.gltf,.glb', id: 'mesh-file' });
+  const file = h('input', { type: 'file', accept: '.obj,.off,.ply,.gltf,.glb', id: 'mesh-file', 'aria-label': 'Upload a mesh' });
   const name = h('input', { id: 'template-name', placeholder: 'from the file name', size: 14 });
   const species = h('input', { id: 'template-species', placeholder: 'e.g. cat', size: 10 });
-  const tets = h('input', { id: 'template-tets', type: 'number', value: '1500', min: '50', max: '200000', style: 'width:80px' });
+  const tets = h('input', { id: 'template-tets', type: 'number', value: '1500', min: '50', max: '200000', style: 'width:80px', 'aria-describedby': 'template-tets-help' });
   const status = h('div', { class: 'caption', id: 'upload-status' });
   const drop = h('div', { class: 'drop', id: 'mesh-drop' }, 'Drop a mesh here (OBJ, OFF, PLY, glTF, GLB) or ', file);
   const list = h('tbody');
@@ -73,10 +73,10 @@ export async function mount(root) {
           ['species', t.species ?? '—'],
           ['surface', `${plural(t.surface_vertices, 'vertex', 'vertices')}, ${plural(t.surface_faces, 'face')}`],
           ['tet mesh', `${plural(t.tets, 'tet')}, ${plural(t.tet_vertices, 'vertex', 'vertices')} (target ${t.target_tets})`],
-          ['max rest condition', fmt(r.max_rest_condition)],
-          ['embedding affine error', fmt(r.embedding_affine_error)],
+          ['max rest condition', fmt(r.max_rest_condition), 'How misshapen the worst tetrahedron is: a regular one scores 2, and the lower the better; very large values mean flat sliver tets.'],
+          ['embedding affine error', fmt(r.embedding_affine_error), 'How faithfully the surface follows the tets: near 0 is good (0.01 is a 1% error).'],
           ['warnings', r.warnings.length ? r.warnings.join('; ') : 'none'],
-        ].map(([k, v]) => h('tr', {}, h('th', {}, k), h('td', {}, String(v)))),
+        ].map(([k, v, help]) => h('tr', {}, h('th', {}, k), h('td', {}, String(v), help ? h('div', { class: 'caption help' }, help) : null))),
       )),
       h('details', {}, h('summary', {}, 'prepare report'), h('pre', {}, JSON.stringify(r, null, 2))),
       h('p', {},
@@ -103,7 +103,9 @@ export async function mount(root) {
   root.append(h('div', { class: 'columns' },
     h('div', { class: 'side' },
       h('h2', {}, 'Templates'),
-      h('div', { class: 'panel' }, h('div', {}, h('label', {}, 'Name', name), h('label', {}, 'Species', species), h('label', {}, 'Target tets', tets)), drop, status),
+      h('div', { class: 'panel' }, h('div', {}, h('label', {}, 'Name', name), h('label', {}, 'Species', species), h('label', {}, 'Target tets', tets)),
+        h('div', { class: 'caption', id: 'template-tets-help' }, 'How many tetrahedra fill the animal: more follow thin legs and tails better but fit slower; 1000 to 3000 suit most animals.'),
+        drop, status),
       h('table', { id: 'template-list' }, list),
       detail),
     stage));

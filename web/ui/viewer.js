@@ -116,8 +116,11 @@ export class Viewer {
     this.distance = 3;
     this.target = [0, 0, 0];
     this.radius = 1;
-    /** Called with `{face, bary, point}` when the pickable layer is clicked. */
+    /** Words `{point: [x, y, z], text, normal}` written over the mesh while `normal` faces the camera (Annotate's left/right cue). */
+    this.labels = [];
+    /** Called with `{face, bary, point}` when the pickable layer is clicked, and with no argument after a click beside it. */
     this.onPick = null;
+    this.onMiss = null;
     this.#listen();
     this.resizer = new ResizeObserver(() => this.render());
     this.resizer.observe(container);
@@ -200,6 +203,21 @@ export class Viewer {
     const aspect = this.canvas.clientWidth / Math.max(1, this.canvas.clientHeight);
     const half = Math.min(HALF_FOV, Math.atan(Math.tan(HALF_FOV) * aspect));
     this.distance = this.radius / Math.sin(half);
+    this.render();
+  }
+
+  /** Whether a label's `normal` faces the camera. */
+  facing({ point, normal }) {
+    return dot(sub(this.#eye(), point), normal) > 0;
+  }
+
+  /** Where the camera is: `{yaw, pitch, distance, target}`, for `setCamera`. */
+  camera() {
+    return { yaw: this.yaw, pitch: this.pitch, distance: this.distance, target: [...this.target] };
+  }
+
+  setCamera({ yaw, pitch, distance, target }) {
+    Object.assign(this, { yaw, pitch, distance, target: [...target] });
     this.render();
   }
 
@@ -296,6 +314,14 @@ export class Viewer {
     const ratio = this.overlay.width / Math.max(1, this.overlay.clientWidth);
     ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
     ctx.clearRect(0, 0, this.overlay.clientWidth, this.overlay.clientHeight);
+    ctx.font = 'bold 13px sans-serif';
+    ctx.textAlign = 'center';
+    ctx.fillStyle = '#37474f';
+    for (const label of this.labels.filter((l) => this.facing(l))) {
+      const p = this.project(label.point);
+      ctx.fillText(label.text, p.x, p.y);
+    }
+    ctx.textAlign = 'start';
     for (const marker of this.markers) drawMarker(ctx, this.project(marker.point), marker);
   }
 
@@ -370,6 +396,7 @@ export class Viewer {
         const rect = c.getBoundingClientRect();
         const hit = this.pick(e.clientX - rect.left, e.clientY - rect.top);
         if (hit) this.onPick(hit);
+        else this.onMiss?.();
       }
       drag = null;
     });

@@ -22,7 +22,7 @@ const JS: &str = "text/javascript; charset=utf-8";
 const CSS: &str = "text/css; charset=utf-8";
 
 /// Every file of `web/ui/` with its Content-Type.
-const FILES: [(&str, &str, &[u8]); 15] = [
+const FILES: [(&str, &str, &[u8]); 17] = [
     web_file!("style.css", CSS),
     web_file!("main.js", JS),
     web_file!("api.js", JS),
@@ -33,8 +33,10 @@ const FILES: [(&str, &str, &[u8]); 15] = [
     web_file!("regions.js", JS),
     web_file!("chart.js", JS),
     web_file!("heat.js", JS),
+    web_file!("zip.js", JS),
     web_file!("view-templates.js", JS),
     web_file!("view-annotate.js", JS),
+    web_file!("drafts.js", JS),
     web_file!("view-jobs.js", JS),
     web_file!("view-results.js", JS),
     web_file!("view-priors.js", JS),
