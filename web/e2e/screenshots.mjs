@@ -27,6 +27,8 @@ try {
   });
   const errors = await walkthrough(url, join(work, 'synth'), {
     shot: async (page, name) => {
+      // The side column from its top, wherever the flow left it.
+      await page.evaluate(() => document.querySelector('#view .side')?.scrollTo(0, 0));
       await page.screenshot({ path: join(out, `${name}.png`) });
       console.log(`docs/screenshots/${name}.png`);
     },

@@ -528,12 +528,16 @@ async function fixWrongClick(page, { url, api, templateId, annotations, photos, 
   const before = await api(`/v1/templates/${templateId}/annotations/${set.id}`);
   // A set of one image, for its label in the Jobs view's list of sets.
   const single = await api(`/v1/templates/${templateId}/annotations?name=e2e-one`, { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify({ ...annotations, images: annotations.images.slice(0, 1) }) });
+  // And one with a long name, which the Jobs view's list of sets must fit in its column.
+  const long = 'e2e, the second afternoon session, every photo of the cat again';
+  await api(`/v1/templates/${templateId}/annotations?name=${encodeURIComponent(long)}`, { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify(annotations) });
 
   log(`robust: click ${k + 1} of ${image.id} moved ${distance.toFixed(0)} px, a short job`);
   await page.goto(`${url}/#/jobs?template=${templateId}&set=${set.id}`);
   await page.waitForFunction((id) => document.querySelector('#job-set')?.value === id, String(set.id));
   const label = await page.textContent(`#job-set option[value="${single.id}"]`);
   check(label === `#${single.id} e2e-one (1 image, ${annotations.images[0].clicks.length} clicks)`, `a set of one image says so (${label})`);
+  await checkLayout(page, 'Jobs, with a set of a long name');
   check(await page.isChecked('#param-robust'), 'robust clicks are on by default');
   await page.fill('#param-steps', '2');
   await page.fill('#param-max_iter', '2');
@@ -963,6 +967,8 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     check((await canvasStats(page, '#prior-viewer canvas')).differ > 1000, 'the prior renders on the template');
     const priorsLegend = await legendOf(page);
     check(JSON.stringify(priorsLegend) === JSON.stringify(resultsLegend), `Priors' legend is Results' (${JSON.stringify({ priorsLegend, resultsLegend })})`);
+    const priorHelp = await page.$$eval('#view .caption.help', (cs) => cs.map((c) => [c.closest('tr').querySelector('th').textContent, c.textContent]));
+    check(priorHelp.map(([name]) => name).join() === 'ε,s per tet' && priorHelp.every(([, help]) => help.length > 30), `the prior's numbers are explained (${JSON.stringify(priorHelp)})`);
     await checkView(page, 'Priors', log);
     await shot(page, 'priors');
 

@@ -65,6 +65,10 @@ export const fileSize = (n) => (n < 1e3 ? plural(n, 'byte') : n < 1e6 ? `${fmt(n
 /** An annotation set in a list: "#3 cat (2 images, 20 clicks)". */
 export const setLabel = (s) => `#${s.id} ${s.name ?? ''} (${plural(s.images, 'image')}, ${plural(s.clicks, 'click')})`;
 
+/** Table rows of `[name, value, help?]`: the name as a header, the value with its line of help under it. */
+export const factRows = (facts) => facts.map(([name, value, help]) => h('tr', {}, h('th', {}, name),
+  h('td', {}, String(value), help ? h('div', { class: 'caption help' }, help) : null)));
+
 /** The query parameters of the page's hash (`#/view?a=1`). */
 export function hashParams() {
   const query = location.hash.split('?')[1] || '';

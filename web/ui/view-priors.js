@@ -2,7 +2,7 @@
 // learned on), delete.
 
 import { all, get, getBytes, remove } from './api.js';
-import { fmt, guard, h, hashParams, toast } from './dom.js';
+import { factRows, fmt, guard, h, hashParams, toast } from './dom.js';
 import { parseGlb } from './glb.js';
 import { heatColors, heatLegend } from './heat.js';
 import { Viewer } from './viewer.js';
@@ -41,12 +41,12 @@ export async function mount(root) {
     }));
     detail.replaceChildren(
       h('h3', {}, `${prior.species}/${prior.name} (#${prior.id})`),
-      h('table', {}, h('tbody', {}, ...[
+      h('table', {}, h('tbody', {}, ...factRows([
         ['learned by', `job #${prior.job_id} on template #${prior.template_id}`],
-        ['tets', prior.tets], ['ε', fmt(stiffness.eps)],
-        ['s per tet', `min ${fmt(Math.min(...s))}, mean ${fmt(mean)}, max ${fmt(Math.max(...s))}`],
+        ['tets', prior.tets], ['ε', fmt(stiffness.eps), 'The stretch every part was allowed even where stiff (0.01 is 1%).'],
+        ['s per tet', `min ${fmt(Math.min(...s))}, mean ${fmt(mean)}, max ${fmt(Math.max(...s))}`, 'How much each tetrahedron was learned to bend: 0 is rigid, larger is softer (the colours below).'],
         ['sha256', prior.sha256.slice(0, 16) + '…'], ['created', prior.created_at],
-      ].map(([k, v]) => h('tr', {}, h('th', {}, k), h('td', {}, String(v)))))),
+      ]))),
       heatLegend(max),
       h('p', {}, deleteButton));
     const mesh = parseGlb(await getBytes(`/v1/templates/${prior.template_id}/mesh.glb`));

@@ -2,7 +2,7 @@
 // one in 3D with its tet count and prepare report.
 
 import { all, get, getBytes, remove, request } from './api.js';
-import { fmt, guard, h, hashParams, plural, toast } from './dom.js';
+import { factRows, fmt, guard, h, hashParams, plural, toast } from './dom.js';
 import { parseGlb } from './glb.js';
 import { Viewer } from './viewer.js';
 
@@ -68,16 +68,14 @@ export async function mount(root) {
     } }, 'Delete');
     detail.replaceChildren(
       h('h3', {}, `${t.name} (#${t.id})`),
-      h('table', {}, h('tbody', {},
-        ...[
-          ['species', t.species ?? '—'],
-          ['surface', `${plural(t.surface_vertices, 'vertex', 'vertices')}, ${plural(t.surface_faces, 'face')}`],
-          ['tet mesh', `${plural(t.tets, 'tet')}, ${plural(t.tet_vertices, 'vertex', 'vertices')} (target ${t.target_tets})`],
-          ['max rest condition', fmt(r.max_rest_condition), 'How misshapen the worst tetrahedron is: a regular one scores 2, and the lower the better; very large values mean flat sliver tets.'],
-          ['embedding affine error', fmt(r.embedding_affine_error), 'How faithfully the surface follows the tets: near 0 is good (0.01 is a 1% error).'],
-          ['warnings', r.warnings.length ? r.warnings.join('; ') : 'none'],
-        ].map(([k, v, help]) => h('tr', {}, h('th', {}, k), h('td', {}, String(v), help ? h('div', { class: 'caption help' }, help) : null))),
-      )),
+      h('table', {}, h('tbody', {}, ...factRows([
+        ['species', t.species ?? '—'],
+        ['surface', `${plural(t.surface_vertices, 'vertex', 'vertices')}, ${plural(t.surface_faces, 'face')}`],
+        ['tet mesh', `${plural(t.tets, 'tet')}, ${plural(t.tet_vertices, 'vertex', 'vertices')} (target ${t.target_tets})`],
+        ['max rest condition', fmt(r.max_rest_condition), 'How misshapen the worst tetrahedron is: a regular one scores 2, and the lower the better; very large values mean flat sliver tets.'],
+        ['embedding affine error', fmt(r.embedding_affine_error), 'How faithfully the surface follows the tets: near 0 is good (0.01 is a 1% error).'],
+        ['warnings', r.warnings.length ? r.warnings.join('; ') : 'none'],
+      ]))),
       h('details', {}, h('summary', {}, 'prepare report'), h('pre', {}, JSON.stringify(r, null, 2))),
       h('p', {},
         h('a', { href: `#/annotate?template=${id}` }, h('button', { class: 'primary' }, 'Annotate photos')), ' ',
