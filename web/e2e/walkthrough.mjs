@@ -566,7 +566,7 @@ async function fixWrongClick(page, { url, api, templateId, annotations, photos, 
   await page.fill('#prior-name', 'e2e');
   const [refused] = await Promise.all([
     page.waitForResponse((r) => r.request().method() === 'POST' && new URL(r.url()).pathname === '/v1/priors'),
-    page.click('#store-prior'),
+    page.press('#prior-name', 'Enter'), // Enter in the name stores
   ]);
   const { error } = await refused.json();
   const shown = page.locator(`.toast.error[title="409 ${error.code}"]`);
@@ -815,9 +815,10 @@ export async function walkthrough(url, synthDir, { token = '', shot = async () =
     check((await page.getAttribute('#pair-list tbody tr:nth-child(2)', 'aria-selected')) === 'false', 'Escape lets it go');
     await checkView(page, 'Annotate', log, ['#save-set']);
     await page.fill('#set-name', 'e2e');
-    await page.click('#save-set');
+    await page.press('#set-name', 'Enter'); // Enter in the name saves
     await page.waitForSelector('#saved-set');
     check(!(await page.textContent('#photo-tabs')).includes('⚠'), 'the saved set has no issues left');
+    await checkLayout(page, 'Annotate, saved', ['#save-set', '#saved-set']);
     const setId = await page.getAttribute('#saved-set', 'data-set');
 
     log('jobs: a short proposed fit');

@@ -386,6 +386,7 @@ export async function mount(root) {
   }
   saveButton.addEventListener('click', () => guard(save));
   setName.addEventListener('input', () => keep());
+  setName.addEventListener('keydown', (e) => { if (e.key === 'Enter') saveButton.click(); });
 
   async function listSets() {
     const sets = await all(`/v1/templates/${template.id}/annotations`);

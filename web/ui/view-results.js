@@ -98,8 +98,10 @@ export async function mount(root) {
       storePrior.disabled = sameAsStored();
       storePrior.textContent = storePrior.disabled ? 'Stored' : 'Store as prior';
     };
-    species.addEventListener('input', onEdit);
-    priorName.addEventListener('input', onEdit);
+    for (const field of [species, priorName]) {
+      field.addEventListener('input', onEdit);
+      field.addEventListener('keydown', (e) => { if (e.key === 'Enter') storePrior.click(); });
+    }
     storePrior.addEventListener('click', () => guard(async () => {
       if (sameAsStored()) return;
       const body = { job_id: job.id, species: species.value.trim(), name: priorName.value.trim() };
