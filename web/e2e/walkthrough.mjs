@@ -434,11 +434,11 @@ function countRequests(page, method, path) {
   return { count: () => n, stop: () => page.off('request', seen) };
 }
 
-/** Presses "Start job": the body the page sent and the job the server queued. */
-async function startJob(page) {
+/** Presses "Start job" (`press`, a click by default): the body the page sent and the job the server queued. */
+async function startJob(page, press = () => page.click('#start-job')) {
   const [response] = await Promise.all([
     page.waitForResponse((r) => r.request().method() === 'POST' && new URL(r.url()).pathname === '/v1/jobs'),
-    page.click('#start-job'),
+    press(),
   ]);
   return { sent: response.request().postDataJSON(), job: await response.json() };
 }
@@ -541,7 +541,10 @@ async function fixWrongClick(page, { url, api, templateId, annotations, photos, 
   check(await page.isChecked('#param-robust'), 'robust clicks are on by default');
   await page.fill('#param-steps', '2');
   await page.fill('#param-max_iter', '2');
-  const { job } = await startJob(page);
+  // From the keyboard: Tab down the form with focus rings, Enter on "Start job".
+  const order = await tabOrder(page, '#job-template', 5);
+  check(order.map((o) => o.id).join() === 'job-set,job-mode,job-solver,job-prior,param-steps' && order.every((o) => o.ring), `Tab goes down the Jobs form with a focus ring (${JSON.stringify(order)})`);
+  const { job } = await startJob(page, async () => { await page.focus('#start-job'); await page.keyboard.press('Enter'); });
   await page.waitForSelector('#job-detail[data-status="succeeded"]', { timeout: 60000 });
   const verdicts = (await api(`/v1/jobs/${job.id}/results/clicks.json`)).images[0].clicks;
   const suspects = verdicts.filter((v) => v.suspect);

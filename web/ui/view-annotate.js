@@ -152,6 +152,13 @@ export async function mount(root) {
     };
   }
 
+  /** `work` (a promise of drafts.js) with its failure told once: the page goes on without a draft. */
+  let warned = false;
+  const quietly = (work) => work.catch((e) => {
+    if (!warned) toast(`This browser could not keep a draft of your work (${e.message || e}): save it to keep it.`, 'error');
+    warned = true;
+  });
+
   /** Writes the draft if it changed (after the write before it). */
   function keep() {
     if (!template) return writing;
@@ -161,9 +168,7 @@ export async function mount(root) {
     if (key === written) return writing;
     written = key;
     writes += 1;
-    writing = writing.then(() => saveDraft(id, data))
-      .catch((e) => toast(`The draft could not be kept in this browser: ${e.message || e}`, 'error'))
-      .finally(() => { writes -= 1; });
+    writing = writing.then(() => quietly(saveDraft(id, data))).finally(() => { writes -= 1; });
     return writing;
   }
 
@@ -294,7 +299,7 @@ export async function mount(root) {
       photos.push({ id, file, image, width: image.naturalWidth, height: image.naturalHeight, pairs: [], error: null });
     }
     if (photos.length === first) return;
-    await keepPhotos(template.id, photos);
+    await quietly(keepPhotos(template.id, photos));
     dirty = true;
     select(first);
   }
@@ -448,7 +453,7 @@ export async function mount(root) {
         }),
       };
     }));
-    await keepPhotos(template.id, loaded);
+    await quietly(keepPhotos(template.id, loaded));
     openSet = set.id;
     dirty = false;
     setSelect.value = String(set.id);
@@ -460,7 +465,7 @@ export async function mount(root) {
 
   /** The template's draft, if it has one, in place of the photos shown. */
   async function restoreDraft() {
-    const kept = await loadDraft(template.id);
+    const kept = await quietly(loadDraft(template.id));
     const loaded = await Promise.all((kept?.photos ?? []).map(async (p) => ({
       ...p, image: p.file && (await decode(p.file)), error: null,
       pairs: p.pairs.map((q) => ({ ...q, target: q.target && { ...q.target, point: clickPoint(mesh, q.target) } })),
