@@ -6,7 +6,7 @@ use super::sumner_cat::sumner_cat;
 use anyhow::Result;
 use clap::{Args, Subcommand};
 use fauna::experiment::{make_views, Protocol};
-use fauna::fit::{fit, solver_for, FitJob, FitParams, Mode};
+use fauna::fit::{fit, solver_for, FitJob, FitParams, FitResult, Mode, StopReason};
 use fauna::mesh::SurfaceMesh;
 use fauna::prepare::{prepare, Mesher, PrepareParams};
 use fauna::solve::SolverKind;
@@ -227,7 +227,37 @@ fn bench_fit(args: &FitBench) -> Result<()> {
         result.energy.total,
         result.records.last().map_or(f64::NAN, |r| r.max_distortion_over_bound),
     );
+    println!("{}", loop_counts(&result));
     Ok(())
+}
+
+/// The outer loop's work, independent of the machine's load: the outer
+/// iterations of each schedule step of the fit (`*` marks a step that
+/// ended at `max_iter`), the steps that converged, and the convex solves
+/// and ADMM iterations of the fit's pass (those of the robust detection
+/// pass before it are not in the result).
+fn loop_counts(result: &FitResult) -> String {
+    let steps: Vec<String> = result
+        .records
+        .iter()
+        .map(|r| match r.stop_reason {
+            StopReason::Converged => r.iterations.to_string(),
+            StopReason::MaxIter => format!("{}*", r.iterations),
+        })
+        .collect();
+    let converged = result
+        .records
+        .iter()
+        .filter(|r| r.stop_reason == StopReason::Converged)
+        .count();
+    format!(
+        "outer iterations per step [{}] (* = max_iter), {} of {} steps converged, {} solves and {} ADMM iterations in the fit's pass",
+        steps.join(" "),
+        converged,
+        result.records.len(),
+        result.solves.len(),
+        result.solves.iter().map(|s| s.iterations).sum::<usize>(),
+    )
 }
 
 /// Peak resident memory of this process in KiB (Linux `VmHWM`).
