@@ -37,6 +37,13 @@ impl Reply {
 
 pub type Error = Box<dyn std::error::Error + Send + Sync>;
 
+/// Whether the connection closed before any answer came.
+fn closed_unanswered(e: &hyper_util::client::legacy::Error) -> bool {
+    std::error::Error::source(e)
+        .and_then(|s| s.downcast_ref::<hyper::Error>())
+        .is_some_and(hyper::Error::is_incomplete_message)
+}
+
 impl Client {
     /// A client of the server at `base`, e.g. `http://127.0.0.1:8080`.
     pub fn new(base: &str) -> Client {
@@ -85,6 +92,10 @@ impl Client {
         Ok(builder.body(Full::new(Bytes::from(body)))?)
     }
 
+    /// Sends a request and reads the whole reply. A GET whose pooled
+    /// connection the server closed as it was sent (after answering a
+    /// request without reading its body, say) is sent once more on a new
+    /// one, as HTTP lets a client do with a request that changes nothing.
     pub async fn send(
         &self,
         method: Method,
@@ -92,10 +103,18 @@ impl Client {
         headers: &[(&str, &str)],
         body: Vec<u8>,
     ) -> Result<Reply, Error> {
-        let response = self
+        let once = self
             .http
-            .request(self.request(method, path, headers, body)?)
-            .await?;
+            .request(self.request(method.clone(), path, headers, body.clone())?)
+            .await;
+        let response = match once {
+            Err(e) if method == Method::GET && closed_unanswered(&e) => {
+                self.http
+                    .request(self.request(method, path, headers, body)?)
+                    .await?
+            }
+            other => other?,
+        };
         let status = response.status().as_u16();
         let headers = response.headers().clone();
         let body = response.into_body().collect().await?.to_bytes().to_vec();
