@@ -117,14 +117,14 @@ fn openapi_and_the_web_form_state_the_librarys_limits() {
         .unwrap();
     for line in [
         format!(
-            "['steps', {}, 'η steps', {{ min: 1, max: {MAX_STEPS}, step: 1 }}]",
+            "['steps', {}, 'η steps', {{ min: 1, max: {MAX_STEPS}, step: 1 }},",
             d.steps
         ),
         format!(
-            "['max_iter', {}, 'iterations per step', {{ min: 1, max: {MAX_ITERATIONS}, step: 1 }}]",
+            "['max_iter', {}, 'iterations per step', {{ min: 1, max: {MAX_ITERATIONS}, step: 1 }},",
             d.max_iter
         ),
-        format!("['tolerance', {}, 'tolerance', {{ min: 0 }}]", d.tolerance),
+        format!("['tolerance', {}, 'tolerance', {{ min: 0 }},", d.tolerance),
     ] {
         assert!(form.contains(&line), "web/ui/view-jobs.js lacks {line}");
     }
