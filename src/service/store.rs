@@ -178,14 +178,7 @@ impl Store {
         id: i64,
     ) -> std::io::Result<String> {
         let key = format!("templates/{id}");
-        let mut entries = tokio::fs::read_dir(staged.path()).await?;
-        while let Some(entry) = entries.next_entry().await? {
-            if entry.file_type().await?.is_file() {
-                let name = entry.file_name().to_string_lossy().into_owned();
-                let bytes = tokio::fs::read(entry.path()).await?;
-                self.blobs.put(&format!("{key}/{name}"), bytes).await?;
-            }
-        }
+        self.put_files(staged.path(), &key).await?;
         Ok(key)
     }
 
@@ -346,6 +339,13 @@ impl Store {
         dir: &Path,
     ) -> std::io::Result<(String, Vec<ResultFile>)> {
         let key = attempt_key(job, attempt);
+        let files = self.put_files(dir, &key).await?;
+        Ok((key, files))
+    }
+
+    /// Stores every file of `dir` (but hidden ones) under `key/`; returns
+    /// each one's name, size and checksum, sorted by name.
+    async fn put_files(&self, dir: &Path, key: &str) -> std::io::Result<Vec<ResultFile>> {
         let mut files = Vec::new();
         let mut entries = tokio::fs::read_dir(dir).await?;
         while let Some(entry) = entries.next_entry().await? {
@@ -362,7 +362,7 @@ impl Store {
             self.blobs.put(&format!("{key}/{name}"), bytes).await?;
         }
         files.sort_by(|a, b| a.name.cmp(&b.name));
-        Ok((key, files))
+        Ok(files)
     }
 
     /// Stores a prior's `stiffness.json` by content; returns (key, sha256).
