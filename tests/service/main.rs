@@ -1295,6 +1295,89 @@ async fn bad_input_gets_its_status_and_code_and_changes_nothing() {
     server.stop().await;
 }
 
+/// Sends each request on one kept-alive connection and reads each answer's
+/// head (and its body, by its length): the heads, lowercased.
+fn heads_on_one_connection(addr: std::net::SocketAddr, requests: &[Vec<u8>]) -> Vec<String> {
+    use std::io::{Read, Write};
+    let mut stream = std::net::TcpStream::connect(addr).unwrap();
+    stream
+        .set_read_timeout(Some(std::time::Duration::from_secs(10)))
+        .unwrap();
+    let mut heads = Vec::new();
+    for request in requests {
+        if stream.write_all(request).is_err() {
+            break;
+        }
+        let mut buffer = Vec::new();
+        let mut byte = [0u8; 1];
+        while !buffer.ends_with(b"\r\n\r\n") && stream.read(&mut byte).unwrap_or(0) == 1 {
+            buffer.push(byte[0]);
+        }
+        if buffer.is_empty() {
+            break;
+        }
+        let head = String::from_utf8_lossy(&buffer).to_ascii_lowercase();
+        let length = head
+            .lines()
+            .find_map(|l| l.strip_prefix("content-length: "))
+            .and_then(|v| v.trim().parse().ok())
+            .unwrap_or(0);
+        let mut body = vec![0u8; length];
+        let _ = stream.read_exact(&mut body);
+        heads.push(head);
+    }
+    heads
+}
+
+/// An answer given without reading its request's body tells the client to
+/// close the connection (the server closes it): a client that kept it would
+/// lose its next request. One that read its body keeps the connection.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_answer_to_an_unread_body_closes_its_connection() {
+    let tokens = fauna::service::auth::Tokens::parse(
+        "write write-token-0123456789\nread read-token-0123456789\n",
+    )
+    .unwrap();
+    let Some(mut server) = TestServer::start(|c| c.tokens = Some(tokens)).await else {
+        return;
+    };
+    let addr = server.addr();
+    let request = |method: &str, path: &str, token: &str, body: &str| {
+        format!(
+            "{method} {path} HTTP/1.1\r\nhost: x\r\nauthorization: Bearer {token}\r\n\
+             content-type: application/json\r\ncontent-length: {}\r\n\r\n{body}",
+            body.len()
+        )
+        .into_bytes()
+    };
+    let upload = "v 0 0 0\n".repeat(2000);
+    let heads = tokio::task::spawn_blocking(move || {
+        heads_on_one_connection(
+            addr,
+            &[
+                // read to its end: a 422 on a job that names no template
+                request("POST", "/v1/jobs", "write-token-0123456789", "{}"),
+                request("GET", "/healthz", "read-token-0123456789", ""),
+                // refused before its body is read
+                request("POST", "/v1/templates", "read-token-0123456789", &upload),
+                request("GET", "/healthz", "read-token-0123456789", ""),
+            ],
+        )
+    })
+    .await
+    .unwrap();
+    let status = |head: &String| head.split(' ').nth(1).unwrap_or("").to_string();
+    assert_eq!(
+        heads.iter().map(status).collect::<Vec<_>>(),
+        ["422", "200", "403"],
+        "the last request is not answered: {heads:#?}"
+    );
+    assert!(!heads[0].contains("connection: close"), "{}", heads[0]);
+    assert!(!heads[1].contains("connection: close"), "{}", heads[1]);
+    assert!(heads[2].contains("connection: close"), "{}", heads[2]);
+    server.stop().await;
+}
+
 /// A fresh database ([`fresh_db`]) with a template, an annotation set and
 /// `jobs` queued jobs of `max_attempts` attempts (their ids).
 async fn queue(

@@ -15,6 +15,7 @@ mod ui;
 use super::auth::Access;
 use super::error::{ApiError, ApiResult};
 use super::state::AppState;
+use axum::body::{Body, Bytes, HttpBody};
 use axum::extract::{DefaultBodyLimit, FromRequest, FromRequestParts, MatchedPath, Request, State};
 use axum::handler::Handler;
 use axum::http::{header, request::Parts, HeaderValue, Method, StatusCode};
@@ -22,10 +23,13 @@ use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{on, MethodFilter};
 use axum::Router;
+use http_body::{Frame, SizeHint};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
+use std::pin::Pin;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::task::{Context, Poll};
 use tower_http::compression::CompressionLayer;
 use tower_http::cors::{AllowOrigin, CorsLayer};
 use tower_http::trace::TraceLayer;
@@ -150,7 +154,8 @@ pub fn router(state: Arc<AppState>) -> Router {
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(config.max_json_bytes))
         .layer(CompressionLayer::new())
-        .layer(TraceLayer::new_for_http());
+        .layer(TraceLayer::new_for_http())
+        .layer(middleware::from_fn(close_when_unread));
     if let Some(cors) = cors(&config.cors_origins) {
         app = app.layer(cors);
     }
@@ -251,6 +256,57 @@ async fn authorize(State(state): AppStateRef, request: Request, next: Next) -> R
         .into_response(),
         Some(_) => next.run(request).await,
     }
+}
+
+/// A request body that records whether it was read to its end.
+struct ReadToEnd {
+    body: Body,
+    done: Arc<AtomicBool>,
+}
+
+impl HttpBody for ReadToEnd {
+    type Data = Bytes;
+    type Error = axum::Error;
+
+    fn poll_frame(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+    ) -> Poll<Option<Result<Frame<Bytes>, axum::Error>>> {
+        let polled = Pin::new(&mut self.body).poll_frame(cx);
+        if matches!(polled, Poll::Ready(None)) || self.body.is_end_stream() {
+            self.done.store(true, Ordering::Relaxed);
+        }
+        polled
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.body.is_end_stream()
+    }
+
+    fn size_hint(&self) -> SizeHint {
+        self.body.size_hint()
+    }
+}
+
+/// An answer given before its request's body was read (a 401 or 403 to an
+/// upload, a body over its limit) says `Connection: close`. hyper closes
+/// such a connection anyway, since the unread rest would be read as the
+/// next request; without the header a client may pool it and lose its next
+/// request to the close (`IncompleteMessage`).
+async fn close_when_unread(request: Request, next: Next) -> Response {
+    let (parts, body) = request.into_parts();
+    let done = Arc::new(AtomicBool::new(body.is_end_stream()));
+    let body = Body::new(ReadToEnd {
+        body,
+        done: done.clone(),
+    });
+    let mut response = next.run(Request::from_parts(parts, body)).await;
+    if !done.load(Ordering::Relaxed) {
+        response
+            .headers_mut()
+            .insert(header::CONNECTION, HeaderValue::from_static("close"));
+    }
+    response
 }
 
 /// HTTP requests by route and status, for `/metrics`.
