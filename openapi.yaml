@@ -234,7 +234,15 @@ paths:
         (about 200 tets, prepared with the template) with a short schedule,
         and answers at once: it runs on threads of its own, never behind
         queued jobs, and stops when the client goes away. A read token may
-        call it; nothing is stored.
+        call it; nothing is stored but the fits kept in memory (below).
+
+        Each answer carries a `token`. The same image (and prior) sent
+        again with it refines that fit: a few more outer iterations of its
+        last step, from where it stopped, towards where the full `prior`
+        fit ends (a client refines while the user's clicks rest, until
+        `converged`). Fits are kept in the answering process's memory, a
+        few dozen at most; a token it does not hold, or sent with other
+        clicks, gets a preview from rest (`refinements` 0), never an error.
       requestBody:
         required: true
         content:
@@ -1114,10 +1122,15 @@ components:
           description: >-
             The prior that bounds the fit; absent or null: the template's
             newest prior, or the fixed bound when it has none.
+        token:
+          type: [string, "null"]
+          description: >-
+            A previous answer's `token`: with the same image and prior, that
+            fit is refined rather than fitted again from rest.
     Preview:
       type: object
       additionalProperties: false
-      required: [prior_id, bound, tets, camera, surface, clicks, reprojection_rmse_px, seconds]
+      required: [prior_id, bound, tets, camera, surface, clicks, reprojection_rmse_px, seconds, token, refinements, converged]
       properties:
         prior_id: { type: [integer, "null"], description: The prior that bounded the fit. }
         bound:
@@ -1144,6 +1157,14 @@ components:
           items: { $ref: "#/components/schemas/ClickVerdict" }
         reprojection_rmse_px: { type: number, minimum: 0 }
         seconds: { type: number, minimum: 0, description: The server's time on this preview (not waiting for a thread). }
+        token: { type: string, description: Send it with the same image to refine this fit. }
+        refinements: { type: integer, minimum: 0, description: "Refinements of this fit so far (0: fitted from rest)." }
+        converged:
+          type: boolean
+          description: >-
+            Whether the last refinement converged at the full fit's
+            tolerance, so that refining again changes little (false for a
+            fit from rest).
     Stiffness:
       type: object
       description: stiffness.json (docs/design.md §2).

@@ -6,14 +6,17 @@
 //! only its size and its stopping differ. A prior learned on the template's
 //! own tet mesh is carried to the coarse one by [`coarse_bounds`].
 //!
-//! A preview does not start from the previous one's deformation. Measured
-//! (EXPERIMENTS.md), previews warm-started that way drift: after a user's
-//! clicks from 6 to 35 they ended 0.3–1.5% of the diagonal from the full
-//! `prior` fit of the same clicks, a preview from rest 0.06–0.5%.
+//! A preview of new clicks does not start from the previous one's
+//! deformation. Measured (EXPERIMENTS.md), previews warm-started that way
+//! drift: after a user's clicks from 6 to 35 they ended 0.3–1.5% of the
+//! diagonal from the full `prior` fit of the same clicks, a preview from
+//! rest 0.06–0.5%. What goes on warm is the same clicks' fit: [`refine`]
+//! runs more iterations of its last step from where it stopped, with the
+//! solver's state, towards where the full fit's last step ends.
 
 use crate::annotations::{AnnotatedImage, Annotations, VERSION};
 use crate::fit::output::{PriorError, StiffnessFile};
-use crate::fit::{fit, FitError, FitJob, FitParams, FitResult, Mode};
+use crate::fit::{fit_to_end, resume, FitEnd, FitError, FitJob, FitParams, FitResult, Mode};
 use crate::mesh::Vec3;
 use crate::prepare::{PrepareParams, PreparedTemplate};
 use crate::solve::admm::{AdmmSettings, AdmmSolver};
@@ -37,6 +40,9 @@ const MAX_ITER: usize = 4;
 const ADMM_ITERATIONS: usize = 300;
 /// The outer loop's relative tolerance.
 const TOLERANCE: f64 = 1e-2;
+/// Outer iterations of one refinement ([`refine`]), at the full fit's
+/// tolerance.
+const REFINE_ITERATIONS: usize = 4;
 
 /// How the coarse tet mesh of a template prepared with `seed` is prepared.
 pub fn prepare_params(seed: u64) -> PrepareParams {
@@ -102,6 +108,27 @@ pub fn prior_bounds(prior: &StiffnessFile, coarse: &TetMesh) -> Result<Vec<f64>,
     ))
 }
 
+/// A preview's fit, and what [`refine`] goes on from.
+#[derive(Debug, Clone)]
+pub struct PreviewFit {
+    pub result: FitResult,
+    /// Refinements so far.
+    pub refinements: usize,
+    end: FitEnd,
+    solver: AdmmSolver,
+    /// The fit's parameters (robust, or the plain fit it fell back to).
+    params: FitParams,
+}
+
+impl PreviewFit {
+    /// Whether the last refinement converged at the full fit's tolerance:
+    /// refining again would change little. A preview from rest stops at a
+    /// looser one, so it is never converged.
+    pub fn converged(&self) -> bool {
+        self.refinements > 0 && self.end.converged
+    }
+}
+
 /// Fits `image` to `template` (the coarse one) under the fixed bounds
 /// `bounds`. `cancel` stops it between iterations.
 ///
@@ -114,32 +141,77 @@ pub fn preview(
     image: &AnnotatedImage,
     bounds: &[f64],
     cancel: &AtomicBool,
-) -> Result<FitResult, FitError> {
-    let annotations = Annotations {
-        version: VERSION,
-        images: vec![image.clone()],
-    };
+) -> Result<PreviewFit, FitError> {
+    let annotations = one_image(image);
     let robust = params();
-    let run = |params: &FitParams| {
-        let job = FitJob {
-            template,
-            annotations: &annotations,
-            mode: Mode::Prior,
-            prior: Some(bounds),
-            params,
-        };
+    let run = |params: FitParams| {
+        let job = prior_job(template, &annotations, bounds, &params);
         let mut solver = AdmmSolver::new(AdmmSettings {
             max_iterations: ADMM_ITERATIONS,
             ..AdmmSettings::default()
         });
-        fit(&job, &mut solver, &mut |_| {}, cancel)
+        let (result, end) = fit_to_end(&job, &mut solver, &mut |_| {}, cancel)?;
+        Ok(PreviewFit {
+            result,
+            refinements: 0,
+            end,
+            solver,
+            params,
+        })
     };
-    match run(&robust) {
-        Err(FitError::NoConsensus { .. }) => run(&FitParams {
+    match run(robust) {
+        Err(FitError::NoConsensus { .. }) => run(FitParams {
             robust: false,
             ..robust
         }),
         answer => answer,
+    }
+}
+
+/// [`REFINE_ITERATIONS`] more outer iterations of the last step of `fit`,
+/// the preview of the same `template`, `image` and `bounds`, from where it
+/// stopped and with its solver's warm state, stopping at the full fit's
+/// tolerance. On an error `fit` is left as it was.
+pub fn refine(
+    template: &PreparedTemplate,
+    image: &AnnotatedImage,
+    bounds: &[f64],
+    fit: &mut PreviewFit,
+    cancel: &AtomicBool,
+) -> Result<(), FitError> {
+    let annotations = one_image(image);
+    let params = FitParams {
+        tolerance: FitParams::default().tolerance,
+        ..fit.params
+    };
+    let job = prior_job(template, &annotations, bounds, &params);
+    let (mut end, mut solver) = (fit.end.clone(), fit.solver.clone());
+    fit.result = resume(&job, &mut end, REFINE_ITERATIONS, &mut solver, cancel)?;
+    (fit.end, fit.solver) = (end, solver);
+    fit.refinements += 1;
+    Ok(())
+}
+
+fn one_image(image: &AnnotatedImage) -> Annotations {
+    Annotations {
+        version: VERSION,
+        images: vec![image.clone()],
+    }
+}
+
+/// The `prior` fit of `annotations` under `bounds`.
+fn prior_job<'a>(
+    template: &'a PreparedTemplate,
+    annotations: &'a Annotations,
+    bounds: &'a [f64],
+    params: &'a FitParams,
+) -> FitJob<'a> {
+    FitJob {
+        template,
+        annotations,
+        mode: Mode::Prior,
+        prior: Some(bounds),
+        params,
     }
 }
 

@@ -3,11 +3,14 @@
 //! learned on it by a `proposed` job of `--learn` views and stored; `--fits`
 //! training fits kept running; then each of `--held-out` other views
 //! clicked in as a user would: 6 clicks, one more per preview up to
-//! `--clicks`, then every fifth click moved by 3 px. It prints the latency
-//! from request to response (p50/p99/max) and the previews refused (422:
-//! clicks that do not make a camera), then, in this process, how far each
-//! view's last preview lies from the full `prior` fit of the same clicks on
-//! the same coarse tets (Table 1's mean distance: similarity-aligned, in
+//! `--clicks`, then every fifth click moved by 3 px, then, as when the user
+//! pauses, the last clicks sent back with the answer's token up to
+//! `--refinements` times until the fit converges. It prints the latency
+//! from request to response (p50/p99/max) of the previews and of the
+//! refinements, and the previews refused (422: clicks that do not make a
+//! camera), then, in this process, how far each view's last preview, and
+//! each refinement of it, lies from the full `prior` fit of the same clicks
+//! on the same coarse tets (Table 1's mean distance: similarity-aligned, in
 //! units of the diagonal).
 
 use super::bench_serve::{
@@ -52,6 +55,9 @@ pub struct PreviewBench {
     /// Views of other poses that are previewed.
     #[arg(long, default_value_t = 3)]
     held_out: usize,
+    /// Refinements of each view's last preview at most (the annotator's 8).
+    #[arg(long, default_value_t = 8)]
+    refinements: usize,
     #[arg(long, default_value_t = 1)]
     seed: u64,
 }
@@ -102,9 +108,13 @@ pub fn run(args: &PreviewBench) -> Result<()> {
 /// seconds) of each answered one, the refusals, and the last image sent with
 /// its answer (null when refused).
 struct Sequence {
+    /// (clicks, seconds at the client, seconds on the server) per preview.
     timings: Vec<(usize, f64, f64)>,
     refused: Vec<String>,
     last: (AnnotatedImage, Value),
+    /// The refinements of the last preview: their answers and seconds at
+    /// the client.
+    refined: Vec<(Value, f64)>,
 }
 
 async fn serve(
@@ -171,6 +181,7 @@ async fn serve(
             timings: Vec::new(),
             refused: Vec::new(),
             last: (image.clone(), Value::Null),
+            refined: Vec::new(),
         };
         let mut sent = image.clone();
         let steps = (6..=image.clicks.len()).map(|n| (n, None)).chain(
@@ -200,6 +211,20 @@ async fn serve(
                 .timings
                 .push((n, seconds, answer["seconds"].as_f64().unwrap_or(f64::NAN)));
             sequence.last = (sent.clone(), answer);
+        }
+        let mut answer = sequence.last.1.clone();
+        while !answer.is_null()
+            && answer["converged"] == false
+            && sequence.refined.len() < args.refinements
+        {
+            let body = json!({ "image": sent, "prior_id": prior_id, "token": answer["token"] });
+            let t = Instant::now();
+            let r = client.post_json(&path, &body).await.map_err(fail)?;
+            check(&r, 200, &format!("refining the preview of {}", image.id))?;
+            answer = r.json();
+            sequence
+                .refined
+                .push((answer.clone(), t.elapsed().as_secs_f64()));
         }
         sequences.push(sequence);
     }
@@ -239,6 +264,19 @@ fn report_latency(sequences: &[Sequence], fits: usize) {
     for (n, c, _) in slowest.iter().take(3) {
         println!("  slow: {:.0} ms ({n} clicks)", c * 1e3);
     }
+    let mut refinements: Vec<Duration> = sequences
+        .iter()
+        .flat_map(|s| &s.refined)
+        .map(|&(_, seconds)| Duration::from_secs_f64(seconds))
+        .collect();
+    refinements.sort();
+    println!(
+        "refinements: {} answered: request to response p50 {:.0} ms, p99 {:.0} ms, max {:.0} ms",
+        refinements.len(),
+        ms(percentile(&refinements, 0.5)),
+        ms(percentile(&refinements, 0.99)),
+        ms(refinements.last().copied().unwrap_or_default()),
+    );
     let refused: Vec<&String> = sequences.iter().flat_map(|s| &s.refused).collect();
     println!("refused (422): {}", refused.len());
     for r in refused {
@@ -257,9 +295,10 @@ fn fidelity(set: &PoseSet, prior: &StiffnessFile, sequences: &[Sequence]) -> Res
         Vec::new(),
     )?;
     let bounds = preview::prior_bounds(prior, &coarse.tets)?;
-    let mut distances = Vec::new();
+    let (mut distances, mut refined_distances) = (Vec::new(), Vec::new());
     for Sequence {
         last: (sent, answer),
+        refined,
         ..
     } in sequences
     {
@@ -293,13 +332,15 @@ fn fidelity(set: &PoseSet, prior: &StiffnessFile, sequences: &[Sequence]) -> Res
             println!("{}: its last preview was refused", sent.id);
             continue;
         }
-        let previewed = positions(answer)?;
         // as Table 1 scores a surface: similarity-aligned, in units of the
         // reference's diagonal (the shape's global turn trades against the
         // camera's, so the frames of two fits differ by a rotation)
         let reference =
             SurfaceMesh::new(full.images[0].surface.clone(), set.template.faces.clone());
-        let mean = evaluate(&previewed, &reference)?.mean_distance;
+        let distance = |answer: &Value| -> Result<f64> {
+            Ok(evaluate(&positions(answer)?, &reference)?.mean_distance)
+        };
+        let mean = distance(answer)?;
 
         println!(
             "{}: the last preview is {:.3}% of the diagonal from the full prior fit on {} tets ({:.1} s; preview RMSE {:.2} px, full {:.2} px)",
@@ -311,14 +352,36 @@ fn fidelity(set: &PoseSet, prior: &StiffnessFile, sequences: &[Sequence]) -> Res
             full.images[0].reprojection_rmse_px,
         );
         distances.push(mean);
+        let mut last = mean;
+        let mut steps = Vec::new();
+        for (k, (answer, _)) in refined.iter().enumerate() {
+            last = distance(answer)?;
+            steps.push(format!(
+                "{}: {:.3}% ({:.2} px{})",
+                k + 1,
+                100.0 * last,
+                answer["reprojection_rmse_px"].as_f64().unwrap_or(f64::NAN),
+                if answer["converged"] == true {
+                    ", converged"
+                } else {
+                    ""
+                }
+            ));
+        }
+        println!("  refined {}", steps.join(", "));
+        refined_distances.push(last);
     }
-    let worst = distances.iter().copied().fold(0.0, f64::max);
-    let mean = distances.iter().sum::<f64>() / distances.len().max(1) as f64;
-    println!(
-        "preview against the full prior fit: mean {:.3}%, worst {:.3}% of the diagonal",
-        100.0 * mean,
-        100.0 * worst
-    );
+    let summary = |what: &str, distances: &[f64]| {
+        let worst = distances.iter().copied().fold(0.0, f64::max);
+        let mean = distances.iter().sum::<f64>() / distances.len().max(1) as f64;
+        println!(
+            "{what} against the full prior fit: mean {:.3}%, worst {:.3}% of the diagonal",
+            100.0 * mean,
+            100.0 * worst
+        );
+    };
+    summary("preview", &distances);
+    summary("refined preview", &refined_distances);
     Ok(())
 }
 

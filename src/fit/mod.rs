@@ -177,6 +177,26 @@ pub fn fit(
     progress: &mut dyn FnMut(&ProgressRecord),
     cancel: &AtomicBool,
 ) -> Result<FitResult, FitError> {
+    fit_to_end(job, solver, progress, cancel).map(|(result, _)| result)
+}
+
+/// Where a fit ended: its last pass's state and last schedule stage, from
+/// which [`resume`] goes on (the live preview's refinement, issue 21).
+#[derive(Debug, Clone)]
+pub struct FitEnd {
+    state: PassState,
+    stage: Bounds,
+    /// Whether the last step converged rather than ending at `max_iter`.
+    pub converged: bool,
+}
+
+/// [`fit`], and where it ended.
+pub fn fit_to_end(
+    job: &FitJob,
+    solver: &mut dyn ConvexSolver,
+    progress: &mut dyn FnMut(&ProgressRecord),
+    cancel: &AtomicBool,
+) -> Result<(FitResult, FitEnd), FitError> {
     let start = Instant::now();
     let setup = Setup::new(job)?;
     let weights = if job.params.robust {
@@ -214,15 +234,87 @@ pub fn fit(
         progress,
         cancel,
     )?;
+    let end = FitEnd {
+        converged: pass
+            .records
+            .last()
+            .is_some_and(|r| r.stop_reason == StopReason::Converged),
+        stage: schedule.last().cloned().unwrap_or(Bounds::None),
+        state: pass.state,
+    };
+    let result = finish(&setup, job, &end.state, pass.records, pass.statuses, start)?;
+    Ok((result, end))
+}
+
+/// `iterations` more outer iterations of the last step of the fit of `job`
+/// that ended at `end`, from where it ended (at its last bounds, with the
+/// clicks it kept), as a step of their own: a step that ended at
+/// `max_iter` goes on down its valley. `solver` should be the one that ran
+/// the fit, so that its solves start warm. `end` moves to the new end.
+pub fn resume(
+    job: &FitJob,
+    end: &mut FitEnd,
+    iterations: usize,
+    solver: &mut dyn ConvexSolver,
+    cancel: &AtomicBool,
+) -> Result<FitResult, FitError> {
+    let start = Instant::now();
+    let setup = Setup::new(job)?;
+    let params = FitParams {
+        max_iter: iterations,
+        ..*job.params
+    };
+    let weights: Vec<Vec<f64>> = end.state.states.iter().map(|s| s.weights.clone()).collect();
+    let step_end = step::run_step(
+        &setup,
+        &end.stage,
+        &params,
+        &|image: &ImageData, k: usize, vertices: &[Vec3]| {
+            fit_camera(image, vertices, &weights[k], &params)
+        },
+        solver,
+        cancel,
+        &mut end.state,
+        step::Accuracy::at_floor_from_start(&params),
+    )?;
+    end.converged = step_end.stop_reason == StopReason::Converged;
+    let record = ProgressRecord::of_step(
+        &setup,
+        &params,
+        (0, 1),
+        &end.stage,
+        &step_end,
+        &end.state,
+        start.elapsed().as_secs_f64(),
+    );
+    finish(
+        &setup,
+        job,
+        &end.state,
+        vec![record],
+        step_end.statuses,
+        start,
+    )
+}
+
+/// The result of a pass that ended at `state`: a robust fit's agreement
+/// check, then each image's surface, camera and click verdicts.
+fn finish(
+    setup: &Setup,
+    job: &FitJob,
+    state: &PassState,
+    records: Vec<ProgressRecord>,
+    statuses: Vec<SolveStatus>,
+    start: Instant,
+) -> Result<FitResult, FitError> {
     if job.params.robust {
-        for (state, image) in pass.state.states.iter().zip(&setup.images) {
-            robust::check_agreement(image, state, job.params)?;
+        for (image_state, image) in state.states.iter().zip(&setup.images) {
+            robust::check_agreement(image, image_state, job.params)?;
         }
     }
     let template = setup.template;
     let norm = template.normalization;
-    let images = pass
-        .state
+    let images = state
         .states
         .iter()
         .zip(&setup.images)
@@ -244,11 +336,11 @@ pub fn fit(
         mode: job.mode,
         params: *job.params,
         images,
-        bounds: pass.state.bounds,
-        energy: pass.state.energy,
-        records: pass.records,
-        solver_statuses: pass.statuses,
-        solves: pass.state.solves,
+        bounds: state.bounds.clone(),
+        energy: state.energy,
+        records,
+        solver_statuses: statuses,
+        solves: state.solves.clone(),
         seconds: start.elapsed().as_secs_f64(),
     })
 }
@@ -413,6 +505,7 @@ fn run_pass(
             solver,
             cancel,
             &mut pass.state,
+            step::Accuracy::start(params),
         )?;
         if let Weighting::Kept(weights) = &mut weighting {
             if step + 1 < schedule.len() {

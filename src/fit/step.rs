@@ -44,6 +44,16 @@ impl Accuracy {
         }
     }
 
+    /// At the floor from the first solve: for a step that goes on from a
+    /// converging one ([`super::resume`]), where a loose first solve would
+    /// undo part of what the last ones did.
+    pub(super) fn at_floor_from_start(params: &FitParams) -> Accuracy {
+        Accuracy {
+            floor: params.final_accuracy(),
+            current: params.final_accuracy(),
+        }
+    }
+
     /// The accuracy of the next solve; `last` for the step's last outer
     /// iteration.
     pub(super) fn next(&mut self, last: bool) -> f64 {
@@ -86,6 +96,7 @@ pub(super) type CameraRule<'c> =
     dyn Fn(&ImageData, usize, &[Vec3]) -> Result<(WeakPerspective, Vec<f64>), FitError> + 'c;
 
 /// What a pass carries from step to step.
+#[derive(Debug, Clone)]
 pub(super) struct PassState {
     pub states: Vec<ImageState>,
     /// c_j of the last solve.
@@ -103,7 +114,9 @@ pub(super) struct StepEnd {
     pub statuses: Vec<SolveStatus>,
 }
 
-/// Runs one step of the schedule at `stage` on `pass`.
+/// Runs one step of the schedule at `stage` on `pass`, its solves' accuracy
+/// starting at `accuracy`.
+#[allow(clippy::too_many_arguments)]
 pub(super) fn run_step(
     setup: &Setup,
     stage: &Bounds,
@@ -112,6 +125,7 @@ pub(super) fn run_step(
     solver: &mut dyn ConvexSolver,
     cancel: &AtomicBool,
     pass: &mut PassState,
+    mut accuracy: Accuracy,
 ) -> Result<StepEnd, FitError> {
     let mut previous_energy: Option<f64> = None;
     let mut end = StepEnd {
@@ -119,7 +133,6 @@ pub(super) fn run_step(
         stop_reason: StopReason::MaxIter,
         statuses: Vec::new(),
     };
-    let mut accuracy = Accuracy::start(params);
     let outer = params.max_iter.max(1);
     for _ in 0..outer {
         if cancel.load(Ordering::Relaxed) {

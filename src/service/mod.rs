@@ -16,6 +16,7 @@ pub mod error;
 mod malformed;
 pub mod metrics;
 pub mod pool;
+pub mod preview_tokens;
 pub mod state;
 pub mod store;
 pub mod worker;
@@ -164,6 +165,7 @@ async fn open(config: Config) -> anyhow::Result<Opened> {
         preview_pool: pool::preview_pool(preview_threads)
             .context("starting the preview threads")?,
         previews: Arc::new(Semaphore::new(preview_threads)),
+        preview_tokens: Default::default(),
     });
     Ok((state, stop, changes))
 }

@@ -3,6 +3,12 @@
 //! have work. Fits are CPU-bound for minutes; a request must be answered in
 //! milliseconds while they run (issue 5). The live previews have a pool of
 //! their own at the default priority (issue 21).
+//!
+//! On Linux a fit thread is SCHED_IDLE as well as nice 19: a thread of
+//! another policy that wakes takes its core at once, where a nice-19 thread
+//! kept it for the rest of its slice. Measured with `fauna bench preview
+//! --set CAT` (2 training fits beside the previews), preview p50 300–316 ms
+//! against 336–346 ms at nice 19 alone, runs alternated.
 
 /// The nice value of a fit thread (Linux: 19 is the lowest priority).
 pub const FIT_NICENESS: i32 = 19;
@@ -27,12 +33,20 @@ pub fn preview_pool(threads: usize) -> Result<rayon::ThreadPool, rayon::ThreadPo
         .build()
 }
 
-/// On Linux the nice value belongs to a thread, not to the process; elsewhere
-/// the fit threads keep the default priority.
+/// On Linux the policy and the nice value belong to a thread, not to the
+/// process; elsewhere the fit threads keep the default priority.
 fn lower_this_threads_priority() {
     #[cfg(target_os = "linux")]
-    // SAFETY: setpriority reads no memory; who = 0 is the calling thread.
+    // SAFETY: sched_setscheduler reads the parameter it is given, setpriority
+    // no memory; pid or who = 0 is the calling thread.
     unsafe {
+        let idle = libc::sched_param { sched_priority: 0 };
+        if libc::sched_setscheduler(0, libc::SCHED_IDLE, &idle) != 0 {
+            tracing::warn!(
+                "could not make a fit thread SCHED_IDLE: {}",
+                std::io::Error::last_os_error()
+            );
+        }
         if libc::setpriority(libc::PRIO_PROCESS, 0, FIT_NICENESS) != 0 {
             tracing::warn!(
                 "could not lower a fit thread's priority: {}",
@@ -59,6 +73,10 @@ mod tests {
         assert_eq!(pool.current_num_threads(), 3);
         let inside: Vec<i32> = pool.broadcast(|_| niceness());
         assert_eq!(inside, vec![FIT_NICENESS; pool.current_num_threads()]);
+        // SAFETY: reads the calling thread's policy
+        let policies: Vec<i32> = pool.broadcast(|_| unsafe { libc::sched_getscheduler(0) });
+        assert_eq!(policies, vec![libc::SCHED_IDLE; pool.current_num_threads()]);
+        assert_eq!(unsafe { libc::sched_getscheduler(0) }, libc::SCHED_OTHER);
         assert_eq!(pool.install(niceness), FIT_NICENESS);
         assert_eq!(niceness(), before);
     }

@@ -1,7 +1,7 @@
 //! What the handlers and the workers share: the server's [`Config`], the
 //! database, the file store, the metrics and the fits running in this process.
 
-use super::{auth, blobs, db, metrics, store};
+use super::{auth, blobs, db, metrics, preview_tokens, store};
 use crate::prepare::ChildLimits;
 use std::collections::HashMap;
 use std::net::SocketAddr;
@@ -104,6 +104,8 @@ pub struct AppState {
     /// One permit per preview thread: a preview waits for one, so that it
     /// never queues inside the pool behind previews whose clients left.
     pub previews: Arc<Semaphore>,
+    /// Previews kept for their refinement, by token.
+    pub preview_tokens: preview_tokens::PreviewTokens,
 }
 
 impl AppState {

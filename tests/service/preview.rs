@@ -1,5 +1,6 @@
 //! `POST /v1/templates/{id}/preview` (issue 21): a read token's live fit of
-//! one image, the template's newest prior, a moved click, and bad input.
+//! one image, its refinements by token, the template's newest prior, a
+//! moved click, and bad input.
 
 use super::harness::*;
 use base64::Engine;
@@ -79,9 +80,59 @@ async fn a_read_token_previews_one_image_and_gets_bad_input_named() {
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
     let moved_px = r.json()["clicks"][0]["fitted_x"].as_f64().unwrap();
     assert_ne!(moved_px, clicks[0]["fitted_x"].as_f64().unwrap());
-    // nothing is kept between previews: the same clicks, the same answer
+    // without a token, a preview starts from rest: the same clicks, the same answer
     let again = reader.post(&path, &json!({ "image": image })).await.json();
     assert_eq!(again["surface"], cold["surface"]);
+    assert_eq!(
+        (&again["refinements"], &again["converged"]),
+        (&json!(0), &json!(false))
+    );
+    assert_ne!(again["token"], cold["token"]);
+    let mut answered = 3;
+
+    // the same clicks with the token: that fit refined, until it converges
+    let token = cold["token"].as_str().unwrap().to_string();
+    let mut refined = cold.clone();
+    for k in 1..=8 {
+        let r = reader
+            .post(&path, &json!({ "image": image, "token": token }))
+            .await;
+        assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+        let next = r.json();
+        answered += 1;
+        assert_eq!(next["token"], token.as_str());
+        if refined["converged"] == true {
+            // refining a converged fit answers it as it is
+            assert_eq!(next["refinements"], refined["refinements"]);
+            assert_eq!(next["surface"], refined["surface"]);
+            break;
+        }
+        assert_eq!(next["refinements"], k);
+        refined = next;
+    }
+    assert_eq!(refined["converged"], true, "{}", refined["refinements"]);
+    assert_ne!(refined["surface"], cold["surface"]);
+    let rmse = refined["reprojection_rmse_px"].as_f64().unwrap();
+    assert!(rmse < 3.0, "refined reprojection RMSE {rmse} px");
+    // other clicks with it: a preview from rest, under a new token, and the
+    // old token is gone
+    let r = reader
+        .post(&path, &json!({ "image": moved, "token": token }))
+        .await
+        .json();
+    assert_eq!(r["refinements"], 0);
+    assert_eq!(r["clicks"][0]["fitted_x"].as_f64().unwrap(), moved_px);
+    assert_ne!(r["token"], token.as_str());
+    // a token this server does not hold is no error: a preview from rest
+    for token in [token.as_str(), "a warm start"] {
+        let r = reader
+            .post(&path, &json!({ "image": image, "token": token }))
+            .await;
+        assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+        assert_eq!(r.json()["refinements"], 0);
+        assert_eq!(r.json()["surface"], cold["surface"]);
+    }
+    answered += 3;
 
     // bad input, each named
     let code = |r: &fauna::service::client::Reply| {
@@ -97,11 +148,7 @@ async fn a_read_token_previews_one_image_and_gets_bad_input_named() {
     let cases = [
         (json!({ "image": few }), 422, "invalid_annotations"),
         (json!({ "image": many }), 422, "invalid_annotations"),
-        (
-            json!({ "image": image, "token": "a warm start" }),
-            422,
-            "invalid_body",
-        ),
+        (json!({ "image": image, "token": 7 }), 422, "invalid_body"),
         (json!({ "image": image, "prior_id": 999 }), 404, "not_found"),
         (json!({ "clicks": [] }), 422, "invalid_body"),
     ];
@@ -149,9 +196,12 @@ async fn a_read_token_previews_one_image_and_gets_bad_input_named() {
     assert_eq!(named["surface"], with_prior["surface"]);
     // a preview's outcomes are counted
     let metrics = String::from_utf8(server.api.get("/metrics").await.body).unwrap();
+    answered += 2;
     assert!(
-        metrics.contains("fauna_previews_total{outcome=\"answered\"} 5"),
-        "{metrics}"
+        metrics.contains(&format!(
+            "fauna_previews_total{{outcome=\"answered\"}} {answered}"
+        )),
+        "{answered} answered: {metrics}"
     );
     server.stop().await;
 }

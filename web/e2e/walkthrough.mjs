@@ -148,9 +148,10 @@ async function overlayPixels(page, hook, { points = [], keep, against } = {}) {
 /** Annotate's preview status line: its text, state and count of previews, and the clicks of the one shown. */
 const previewState = (page) => page.$eval('#preview-status', (s) => ({
   text: s.textContent, state: s.dataset.state, count: Number(s.dataset.count), clicks: Number(s.dataset.clicks),
+  refinements: Number(s.dataset.refinements),
 }));
 
-/** Waits until the preview of the current photo's `clicks` pairs newer than preview number `after` is shown. */
+/** Waits until the preview of the current photo's `clicks` pairs newer than preview number `after` is shown, and refined. */
 async function previewAfter(page, after, clicks) {
   await page.waitForFunction(({ after, clicks }) => {
     const s = document.querySelector('#preview-status');
@@ -158,7 +159,8 @@ async function previewAfter(page, after, clicks) {
   }, { after, clicks }, { timeout: 60000 });
   const state = await previewState(page);
   check(state.state === 'done', `the preview succeeded (${state.text})`);
-  check(/^preview: [\d.e-]+ s, RMSE [\d.e-]+ px, \d+ suspects?$/.test(state.text), `the status line reports it (${state.text})`);
+  check(/^preview: [\d.e-]+ s, RMSE [\d.e-]+ px, \d+ suspects?, refined \d+×$/.test(state.text), `the status line reports it (${state.text})`);
+  check(state.refinements >= 1, `the preview was refined while the pairs rested (${state.refinements} times)`);
   return state;
 }
 
@@ -172,7 +174,15 @@ async function previewAfter(page, after, clicks) {
  */
 async function previewFollowsClicks(page, clicks, { log }) {
   const n = clicks.length;
+  const isPreview = (r) => r.method() === 'POST' && new URL(r.url()).pathname.endsWith('/preview');
+  const tokens = [];
+  const sentToken = (r) => { if (isPreview(r)) tokens.push(r.postDataJSON().token ?? null); };
+  page.on('request', sentToken);
   const first = await previewAfter(page, 0, n);
+  page.off('request', sentToken);
+  const refinements = tokens.filter((t) => t !== null);
+  check(refinements.length >= 1 && refinements.every((t) => /^[0-9a-f]{32}$/.test(t)),
+    `the refinements were asked for with an answer's token (${JSON.stringify(tokens)})`);
   const shown = await overlayPixels(page, 'faunaAnnotate', { points: clicks, keep: 'e2eOverlay' });
   log(`annotate: preview ${first.count} (${first.text}), ${shown.drawn} of ${shown.total} overlay pixels, ${shown.covered} of ${n} clicks on it`);
   check(shown.drawn > 0.03 * shown.total && shown.drawn > 3000, `the preview's surface is drawn over the photo (${JSON.stringify(shown)})`);
@@ -190,7 +200,6 @@ async function previewFollowsClicks(page, clicks, { log }) {
     await page.mouse.move(from.x + dx, from.y + dy, { steps: 6 });
     await page.mouse.up();
   };
-  const isPreview = (r) => r.method() === 'POST' && new URL(r.url()).pathname.endsWith('/preview');
   const answered = page.waitForResponse((r) => isPreview(r.request()), { timeout: 60000 });
   await drag(24, -18);
   const response = await answered;

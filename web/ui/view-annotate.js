@@ -24,6 +24,9 @@ const MIN_PAIRS = 6;
 const REGIONS = 8;
 /** How long the pairs must rest before a preview is asked for. */
 const PREVIEW_DELAY_MS = 250;
+/** While they rest on, the preview is refined (sent again with its token) this many times at most, after this pause each. */
+const MAX_REFINEMENTS = 8;
+const REFINE_DELAY_MS = 100;
 
 const imageId = (fileName) => fileName.replace(/\.[^.]+$/, '').replace(/[^A-Za-z0-9._-]+/g, '-') || 'photo';
 
@@ -487,12 +490,14 @@ export async function mount(root) {
       photoView.setSurface(surface && { positions: v.surface, indices: mesh.indices, camera: v.camera });
     }
     const busy = inFlight?.photo === photo();
-    previewStatus.textContent = busy ? (v?.surface ? `${v.status} (updating…)` : 'preview: fitting…') : v?.status ?? '';
+    const note = v?.state === 'refining' ? ' (refining…)' : '';
+    previewStatus.textContent = busy ? (v?.surface ? `${v.status} (updating…)` : 'preview: fitting…') : `${v?.status ?? ''}${note}`;
     previewStatus.title = v?.detail ?? '';
     previewStatus.className = v?.failed && !busy ? 'error' : '';
-    // For the e2e test: `due` (waiting for the pairs to rest), `busy`, `done`, `failed` or `idle`; the clicks it had.
+    // For the e2e test: `due` (waiting for the pairs to rest), `busy`, `refining`, `done`, `failed` or `idle`; the clicks it had, its refinements.
     previewStatus.dataset.state = due === photo() ? 'due' : busy ? 'busy' : v?.state ?? 'idle';
     previewStatus.dataset.clicks = String(v?.clicks ?? 0);
+    previewStatus.dataset.refinements = String(v?.refinements ?? 0);
   }
   showSurface.addEventListener('change', showPreview);
 
@@ -508,6 +513,7 @@ export async function mount(root) {
    * it has enough pairs and they are not the ones of its last preview (or of
    * the one in flight); with too few, none, and the last one put away. One
    * in flight goes on until a newer one is due, unless it is stale already.
+   * While the pairs are those of the preview shown, it is refined.
    */
   function schedulePreview() {
     clearTimeout(previewTimer);
@@ -524,7 +530,10 @@ export async function mount(root) {
       const key = JSON.stringify(image);
       if (key === p.preview?.key) {
         // Back to the pairs of the preview shown (an undo): the one in flight is stale.
-        if (inFlight?.photo === p) stopPreview();
+        if (inFlight?.photo === p && inFlight.key !== key) stopPreview();
+        if (p.preview.state === 'refining' && !inFlight) {
+          previewTimer = setTimeout(() => runPreview(p, pairs, image, key, p.preview), REFINE_DELAY_MS);
+        }
       } else if (key !== inFlight?.key) {
         due = p;
         previewTimer = setTimeout(() => runPreview(p, pairs, image, key), PREVIEW_DELAY_MS);
@@ -533,8 +542,12 @@ export async function mount(root) {
     showPreview();
   }
 
-  /** Asks for the preview of photo `p` (`image`, its complete `pairs`), aborting the one in flight; shows it if `p` is still shown. */
-  async function runPreview(p, pairs, image, key) {
+  /**
+   * Asks for the preview of photo `p` (`image`, its complete `pairs`), or for
+   * a refinement of `refined` (the preview shown, of the same pairs), aborting
+   * the one in flight; shows it if `p` is still shown.
+   */
+  async function runPreview(p, pairs, image, key, refined = null) {
     due = null;
     inFlight?.abort.abort();
     const abort = new AbortController();
@@ -543,13 +556,19 @@ export async function mount(root) {
     const path = `/v1/templates/${template.id}/preview`;
     let preview;
     try {
-      const answer = await (await request('POST', path, { json: { image }, signal: abort.signal })).json();
+      const json = refined ? { image, token: refined.token } : { image };
+      const answer = await (await request('POST', path, { json, signal: abort.signal })).json();
       const surface = decodeSurface(answer.surface);
       if (surface.length !== mesh.positions.length) throw new Error(`the preview's surface has ${answer.surface.vertices} vertices, the template ${mesh.positions.length / 3}`);
       const suspects = answer.clicks.filter((c) => c.suspect).length;
+      // Counted here too: a server that no longer holds the fit answers one from rest.
+      const asked = refined ? refined.asked + 1 : 0;
+      const more = !answer.converged && asked < MAX_REFINEMENTS;
       preview = {
-        key, surface, camera: answer.camera, state: 'done', clicks: answer.clicks.length,
-        status: `preview: ${fmt(answer.seconds, 2)} s, RMSE ${fmt(answer.reprojection_rmse_px, 2)} px, ${plural(suspects, 'suspect')}`,
+        key, surface, camera: answer.camera, state: more ? 'refining' : 'done', clicks: answer.clicks.length,
+        token: answer.token, refinements: answer.refinements, asked,
+        status: `preview: ${fmt(answer.seconds, 2)} s, RMSE ${fmt(answer.reprojection_rmse_px, 2)} px, ${plural(suspects, 'suspect')}`
+          + (answer.refinements ? `, refined ${answer.refinements}×` : ''),
         detail: `${answer.tets} tets, ${answer.prior_id === null ? `bound ${answer.bound}` : `prior #${answer.prior_id}`}`,
       };
       if (abort.signal.aborted) return;
@@ -560,8 +579,13 @@ export async function mount(root) {
       });
     } catch (e) {
       if (abort.signal.aborted) return;
-      for (const q of pairs) q.fit = null;
-      preview = { key, state: 'failed', failed: true, clicks: pairs.length, status: `preview failed: ${inWords(e, pairs, p.pairs)}` };
+      if (refined) {
+        // The preview shown stays; it is not refined further.
+        preview = { ...refined, state: 'done', detail: `${refined.detail}; refining failed: ${inWords(e, pairs, p.pairs)}` };
+      } else {
+        for (const q of pairs) q.fit = null;
+        preview = { key, state: 'failed', failed: true, clicks: pairs.length, status: `preview failed: ${inWords(e, pairs, p.pairs)}` };
+      }
     }
     inFlight = null;
     preview.count = ++previewCount;

@@ -1,7 +1,10 @@
 //! `POST /v1/templates/{id}/preview`: one image's quick fit while the user
 //! clicks ([`crate::preview`]). It runs on the previews' own threads, never
-//! behind the queued jobs, and stops when its client goes away. Nothing is
-//! kept between previews, so any API process can answer the next one.
+//! behind the queued jobs, and stops when its client goes away. Its answer
+//! carries a token: the same clicks sent back with it refine that fit
+//! ([`crate::preview::refine`]), on the process that holds it
+//! ([`crate::service::preview_tokens`]); any other process answers it from
+//! rest.
 
 use super::templates::find;
 use super::{AppStateRef, CancelOnDrop, Json, Path};
@@ -13,6 +16,7 @@ use crate::preview;
 use crate::service::db::priors::{self, PriorRow};
 use crate::service::db::templates::TemplateRow;
 use crate::service::error::{ApiError, ApiResult};
+use crate::service::preview_tokens::KeptPreview;
 use crate::service::state::AppState;
 use axum::http::StatusCode;
 use base64::Engine;
@@ -31,6 +35,10 @@ pub struct PreviewRequest {
     /// Default: the template's newest prior, else the fixed bound.
     #[serde(default, deserialize_with = "crate::whole::option")]
     prior_id: Option<i64>,
+    /// A previous answer's token: with the same image and prior, that fit
+    /// is refined instead of fitted again.
+    #[serde(default)]
+    token: Option<String>,
 }
 
 /// The deformed surface: `positions` is base64 of `vertices` × (x, y, z)
@@ -54,6 +62,12 @@ pub struct Preview {
     clicks: Vec<ClickVerdict>,
     reprojection_rmse_px: f64,
     seconds: f64,
+    /// Send the same image with it to refine this fit.
+    token: String,
+    /// Refinements of this fit so far (0: fitted from rest).
+    refinements: usize,
+    /// Whether the last refinement converged ([`preview::PreviewFit::converged`]).
+    converged: bool,
 }
 
 pub async fn preview(
@@ -92,6 +106,13 @@ pub async fn preview(
         }
         None => priors::newest_of_template(&state.db, id).await?,
     };
+    let prior_id = prior.as_ref().map(|p| p.id);
+    let kept = body
+        .token
+        .as_deref()
+        .and_then(|t| state.preview_tokens.take(t))
+        .filter(|k| k.template_id == id && k.prior_id == prior_id && k.image == body.image)
+        .map(|k| (body.token.clone().unwrap_or_default(), k));
     // waits for a preview thread; a client that leaves meanwhile leaves the queue
     let permit = state
         .previews
@@ -112,8 +133,9 @@ pub async fn preview(
         };
         let running = st.metrics.preview_running();
         // a panic in a rayon task would abort the process
-        let answer = std::panic::catch_unwind(AssertUnwindSafe(|| run(&st, request, &cancel)))
-            .unwrap_or_else(|_| Err(ApiError::internal("the preview panicked")));
+        let answer =
+            std::panic::catch_unwind(AssertUnwindSafe(|| run(&st, request, kept, &cancel)))
+                .unwrap_or_else(|_| Err(ApiError::internal("the preview panicked")));
         // counted before it stops running, so a scrape sees both or neither
         st.metrics.preview(match &answer {
             Ok(_) => "answered",
@@ -136,8 +158,14 @@ struct Request<'a> {
     image: AnnotatedImage,
 }
 
-/// The preview itself (blocking, on a preview thread).
-fn run(state: &AppState, request: Request, cancel: &AtomicBool) -> ApiResult<Preview> {
+/// The preview itself (blocking, on a preview thread): `kept` (its token
+/// and the preview) refined, or a fit from rest; kept for the next request.
+fn run(
+    state: &AppState,
+    request: Request,
+    kept: Option<(String, KeptPreview)>,
+    cancel: &AtomicBool,
+) -> ApiResult<Preview> {
     let started = Instant::now();
     let Request {
         template,
@@ -148,11 +176,12 @@ fn run(state: &AppState, request: Request, cancel: &AtomicBool) -> ApiResult<Pre
         .store
         .preview_template(template)
         .map_err(ApiError::internal)?;
-    let annotations = Annotations {
+    if let Err(issues) = (Annotations {
         version: VERSION,
-        images: vec![image],
-    };
-    if let Err(issues) = annotations.validate(&coarse.surface) {
+        images: vec![image.clone()],
+    })
+    .validate(&coarse.surface)
+    {
         return Err(ApiError::invalid(
             "invalid_annotations",
             format!(
@@ -181,9 +210,30 @@ fn run(state: &AppState, request: Request, cancel: &AtomicBool) -> ApiResult<Pre
             (Arc::new(vec![c; tets]), Some(c))
         }
     };
-    let [image] = annotations.images.try_into().expect("one image");
-    let fit = preview::preview(&coarse, &image, &bounds, cancel).map_err(refused)?;
-    let fitted = fit.images.into_iter().next().expect("one image fitted");
+    let (token, kept) = match kept {
+        Some((token, mut kept)) => {
+            if !kept.fit.converged() {
+                if let Err(e) = preview::refine(&coarse, &image, &bounds, &mut kept.fit, cancel) {
+                    // kept as it was, for the client to refine again
+                    state.preview_tokens.keep(Some(token), kept);
+                    return Err(refused(e));
+                }
+            }
+            (Some(token), kept)
+        }
+        None => {
+            let fit = preview::preview(&coarse, &image, &bounds, cancel).map_err(refused)?;
+            let kept = KeptPreview {
+                template_id: template.id,
+                prior_id: prior.map(|p| p.id),
+                image,
+                fit,
+            };
+            (None, kept)
+        }
+    };
+    let (refinements, converged) = (kept.fit.refinements, kept.fit.converged());
+    let fitted = kept.fit.result.images.first().expect("one image fitted");
     let positions: Vec<u8> = fitted
         .surface
         .iter()
@@ -193,17 +243,26 @@ fn run(state: &AppState, request: Request, cancel: &AtomicBool) -> ApiResult<Pre
                 .collect::<Vec<_>>()
         })
         .collect();
+    let (camera, clicks, reprojection_rmse_px, vertices) = (
+        fitted.camera,
+        fitted.clicks.clone(),
+        fitted.reprojection_rmse_px,
+        fitted.surface.len(),
+    );
     Ok(Preview {
         prior_id: prior.map(|p| p.id),
         bound,
         tets,
-        camera: fitted.camera,
+        camera,
         surface: Surface {
-            vertices: fitted.surface.len(),
+            vertices,
             positions: base64::engine::general_purpose::STANDARD.encode(positions),
         },
-        clicks: fitted.clicks,
-        reprojection_rmse_px: fitted.reprojection_rmse_px,
+        clicks,
+        reprojection_rmse_px,
+        token: state.preview_tokens.keep(token, kept),
+        refinements,
+        converged,
         seconds: started.elapsed().as_secs_f64(),
     })
 }
