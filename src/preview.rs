@@ -16,7 +16,9 @@
 
 use crate::annotations::{AnnotatedImage, Annotations, VERSION};
 use crate::fit::output::{PriorError, StiffnessFile};
-use crate::fit::{fit_to_end, resume, FitEnd, FitError, FitJob, FitParams, FitResult, Mode};
+use crate::fit::{
+    fit_resumable, resume, FitError, FitJob, FitParams, FitResult, Mode, ResumePoint,
+};
 use crate::mesh::Vec3;
 use crate::prepare::{PrepareParams, PreparedTemplate};
 use crate::solve::admm::{AdmmSettings, AdmmSolver};
@@ -114,7 +116,7 @@ pub struct PreviewFit {
     pub result: FitResult,
     /// Refinements so far.
     pub refinements: usize,
-    end: FitEnd,
+    end: ResumePoint,
     solver: AdmmSolver,
     /// The fit's parameters (robust, or the plain fit it fell back to).
     params: FitParams,
@@ -150,7 +152,7 @@ pub fn preview(
             max_iterations: ADMM_ITERATIONS,
             ..AdmmSettings::default()
         });
-        let (result, end) = fit_to_end(&job, &mut solver, &mut |_| {}, cancel)?;
+        let (result, end) = fit_resumable(&job, &mut solver, &mut |_| {}, cancel)?;
         Ok(PreviewFit {
             result,
             refinements: 0,

@@ -10,7 +10,7 @@
 
 mod common;
 
-use common::{moved_from_container, spawn_fauna};
+use common::{moved_from_container, spawn_fauna, test_server};
 use fauna::mesh::io::obj_string;
 use fauna::service::client::Client;
 use fauna::service::db::create_postgres_database;
@@ -50,11 +50,11 @@ impl Drop for Children {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_compose_files_api_and_workers_run_jobs_together() {
-    let Ok(server) = std::env::var("FAUNA_TEST_POSTGRES") else {
-        assert!(
-            std::env::var("FAUNA_REQUIRE_POSTGRES").as_deref() != Ok("1"),
-            "FAUNA_REQUIRE_POSTGRES=1 but FAUNA_TEST_POSTGRES is not set"
-        );
+    let Some(server) = test_server(
+        "FAUNA_TEST_POSTGRES",
+        "FAUNA_REQUIRE_POSTGRES",
+        "a PostgreSQL server's URL",
+    ) else {
         eprintln!("skipped: FAUNA_TEST_POSTGRES (a PostgreSQL server's URL) is not set");
         return;
     };
@@ -68,11 +68,8 @@ async fn the_compose_files_api_and_workers_run_jobs_together() {
         field("POSTGRES_PASSWORD"),
         field("POSTGRES_DB")
     );
-    let Ok(bucket) = std::env::var("FAUNA_TEST_S3") else {
-        assert!(
-            std::env::var("FAUNA_REQUIRE_S3").as_deref() != Ok("1"),
-            "FAUNA_REQUIRE_S3=1 but FAUNA_TEST_S3 is not set"
-        );
+    let Some(bucket) = test_server("FAUNA_TEST_S3", "FAUNA_REQUIRE_S3", "a bucket's s3:// URL")
+    else {
         eprintln!("skipped: FAUNA_TEST_S3 (an S3-compatible bucket, s3://NAME) is not set");
         return;
     };

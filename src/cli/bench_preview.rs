@@ -247,14 +247,11 @@ fn report_latency(sequences: &[Sequence], fits: usize) {
     }
     client.sort();
     server.sort();
-    let ms = |d: Duration| d.as_secs_f64() * 1e3;
     println!(
-        "previews: {} answered with {fits} training fits running: request to response p50 {:.0} ms, p99 {:.0} ms, max {:.0} ms (on the server: p50 {:.0} ms)",
+        "previews: {} answered with {fits} training fits running: request to response {} (on the server: p50 {:.0} ms)",
         client.len(),
-        ms(percentile(&client, 0.5)),
-        ms(percentile(&client, 0.99)),
-        ms(client.last().copied().unwrap_or_default()),
-        ms(percentile(&server, 0.5)),
+        spread(&client),
+        percentile(&server, 0.5).as_secs_f64() * 1e3,
     );
     let mut slowest: Vec<(usize, f64, f64)> = sequences
         .iter()
@@ -271,17 +268,26 @@ fn report_latency(sequences: &[Sequence], fits: usize) {
         .collect();
     refinements.sort();
     println!(
-        "refinements: {} answered: request to response p50 {:.0} ms, p99 {:.0} ms, max {:.0} ms",
+        "refinements: {} answered: request to response {}",
         refinements.len(),
-        ms(percentile(&refinements, 0.5)),
-        ms(percentile(&refinements, 0.99)),
-        ms(refinements.last().copied().unwrap_or_default()),
+        spread(&refinements),
     );
     let refused: Vec<&String> = sequences.iter().flat_map(|s| &s.refused).collect();
     println!("refused (422): {}", refused.len());
     for r in refused {
         println!("  {r}");
     }
+}
+
+/// "p50 …, p99 …, max … ms" of the sorted latencies `sorted`.
+fn spread(sorted: &[Duration]) -> String {
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    format!(
+        "p50 {:.0} ms, p99 {:.0} ms, max {:.0} ms",
+        ms(percentile(sorted, 0.5)),
+        ms(percentile(sorted, 0.99)),
+        ms(sorted.last().copied().unwrap_or_default()),
+    )
 }
 
 /// Each view's last preview against the full `prior` fit of its clicks on

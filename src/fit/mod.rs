@@ -177,13 +177,13 @@ pub fn fit(
     progress: &mut dyn FnMut(&ProgressRecord),
     cancel: &AtomicBool,
 ) -> Result<FitResult, FitError> {
-    fit_to_end(job, solver, progress, cancel).map(|(result, _)| result)
+    fit_resumable(job, solver, progress, cancel).map(|(result, _)| result)
 }
 
 /// Where a fit ended: its last pass's state and last schedule stage, from
 /// which [`resume`] goes on (the live preview's refinement, issue 21).
 #[derive(Debug, Clone)]
-pub struct FitEnd {
+pub struct ResumePoint {
     state: PassState,
     stage: Bounds,
     /// Whether the last step converged rather than ending at `max_iter`.
@@ -191,12 +191,12 @@ pub struct FitEnd {
 }
 
 /// [`fit`], and where it ended.
-pub fn fit_to_end(
+pub fn fit_resumable(
     job: &FitJob,
     solver: &mut dyn ConvexSolver,
     progress: &mut dyn FnMut(&ProgressRecord),
     cancel: &AtomicBool,
-) -> Result<(FitResult, FitEnd), FitError> {
+) -> Result<(FitResult, ResumePoint), FitError> {
     let start = Instant::now();
     let setup = Setup::new(job)?;
     let weights = if job.params.robust {
@@ -234,7 +234,7 @@ pub fn fit_to_end(
         progress,
         cancel,
     )?;
-    let end = FitEnd {
+    let end = ResumePoint {
         converged: pass
             .records
             .last()
@@ -253,7 +253,7 @@ pub fn fit_to_end(
 /// the fit, so that its solves start warm. `end` moves to the new end.
 pub fn resume(
     job: &FitJob,
-    end: &mut FitEnd,
+    end: &mut ResumePoint,
     iterations: usize,
     solver: &mut dyn ConvexSolver,
     cancel: &AtomicBool,

@@ -17,6 +17,18 @@ use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::AtomicBool;
 use std::sync::OnceLock;
 
+/// The value of `var`, the address of a server a test needs (set by
+/// `.ci/run`), or `None` when it is not set; then, with `require` set to 1,
+/// the test fails instead of skipping.
+pub fn test_server(var: &str, require: &str, what: &str) -> Option<String> {
+    let value = std::env::var(var).ok();
+    assert!(
+        value.is_some() || std::env::var(require).as_deref() != Ok("1"),
+        "{require}=1 but {var} ({what}) is not set"
+    );
+    value
+}
+
 /// Runs the `fauna` binary of this build with `args`.
 pub fn fauna(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_fauna"))

@@ -6,6 +6,7 @@
 //! is checked against `openapi.yaml` (the route, the status and the body's
 //! schema).
 
+use super::common::test_server;
 use fauna::mesh::io::obj_string;
 use fauna::service::blobs::BlobLocation;
 use fauna::service::client::{Client, Reply};
@@ -61,11 +62,11 @@ pub async fn fresh_db(dir: &Path) -> Option<String> {
     if !postgres() {
         return Some(dir.join("fauna.db").display().to_string());
     }
-    let Ok(server) = std::env::var("FAUNA_TEST_POSTGRES") else {
-        assert!(
-            std::env::var("FAUNA_REQUIRE_POSTGRES").as_deref() != Ok("1"),
-            "FAUNA_REQUIRE_POSTGRES=1 but FAUNA_TEST_POSTGRES (a server's URL) is not set"
-        );
+    let Some(server) = test_server(
+        "FAUNA_TEST_POSTGRES",
+        "FAUNA_REQUIRE_POSTGRES",
+        "a PostgreSQL server's URL",
+    ) else {
         eprintln!("skipped: FAUNA_TEST_POSTGRES (a PostgreSQL server's URL) is not set");
         return None;
     };
@@ -92,13 +93,7 @@ pub fn store_of(data: &Path) -> Option<BlobLocation> {
     if !postgres() {
         return None;
     }
-    let Ok(bucket) = std::env::var("FAUNA_TEST_S3") else {
-        assert!(
-            std::env::var("FAUNA_REQUIRE_S3").as_deref() != Ok("1"),
-            "FAUNA_REQUIRE_S3=1 but FAUNA_TEST_S3 (a bucket's s3:// URL) is not set"
-        );
-        return None;
-    };
+    let bucket = test_server("FAUNA_TEST_S3", "FAUNA_REQUIRE_S3", "a bucket's s3:// URL")?;
     let name = data.display().to_string().replace('/', "-");
     let url = format!(
         "{}/{}",

@@ -109,10 +109,9 @@ pub async fn preview(
     let prior_id = prior.as_ref().map(|p| p.id);
     let kept = body
         .token
-        .as_deref()
-        .and_then(|t| state.preview_tokens.take(t))
-        .filter(|k| k.template_id == id && k.prior_id == prior_id && k.image == body.image)
-        .map(|k| (body.token.clone().unwrap_or_default(), k));
+        .as_ref()
+        .and_then(|t| Some((t.clone(), state.preview_tokens.take(t)?)))
+        .filter(|(_, k)| k.template_id == id && k.prior_id == prior_id && k.image == body.image);
     // waits for a preview thread; a client that leaves meanwhile leaves the queue
     let permit = state
         .previews
