@@ -15,6 +15,25 @@ export function h(tag, attrs = {}, ...children) {
 }
 
 /** A message in the corner, with `title` as its tooltip; errors stay until clicked. */
+/**
+ * Replaces `parent`'s children with `children`; an element inside it that
+ * had the focus hands it to the element at the same place among the new
+ * ones, so a re-render (a preview's answer, say) does not drop a keyboard
+ * user's place.
+ */
+export function replaceKeepingFocus(parent, children) {
+  const path = [];
+  const focused = document.activeElement;
+  if (focused !== parent && parent.contains(focused)) {
+    for (let el = focused; el !== parent; el = el.parentElement) path.unshift([...el.parentElement.children].indexOf(el));
+  }
+  parent.replaceChildren(...children);
+  if (!path.length) return;
+  let el = parent;
+  for (const i of path) el = el?.children[i];
+  el?.focus();
+}
+
 export function toast(message, kind = 'info', title = undefined) {
   const el = h('div', { class: `toast ${kind}`, title, onclick: () => el.remove() }, String(message));
   document.getElementById('toasts').append(el);

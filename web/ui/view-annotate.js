@@ -12,7 +12,7 @@
 // pairs a save would drop are listed before it does.
 
 import { ApiError, all, get, getBytes, request } from './api.js';
-import { fmt, guard, h, hashParams, options, plural, setLabel, toast } from './dom.js';
+import { fmt, guard, h, hashParams, options, plural, replaceKeepingFocus, setLabel, toast } from './dom.js';
 import { keepPhotos, loadDraft, saveDraft } from './drafts.js';
 import { parseGlb } from './glb.js';
 import { PhotoView } from './photo.js';
@@ -186,7 +186,7 @@ export async function mount(root) {
     keep();
     const p = photo();
     placeholder.hidden = Boolean(p);
-    tabs.replaceChildren(...photos.map((q, i) => {
+    replaceKeepingFocus(tabs, photos.map((q, i) => {
       const suspects = q.pairs.filter(isSuspect).length;
       return h('button', {
         class: i === current ? 'active' : '', title: q.error || '', onclick: () => select(i),
@@ -216,7 +216,7 @@ export async function mount(root) {
       saveButton.textContent = 'Save annotation set';
     }
     const color = (q, i) => (q.error ? '#c62828' : complete(q) ? '#2e7d32' : i === selected ? '#1e88e5' : '#f57c00');
-    pairRows.replaceChildren(...pairs.map((q, i) => h('tr', {
+    replaceKeepingFocus(pairRows, pairs.map((q, i) => h('tr', {
       class: `clickable${i === selected ? ' selected' : ''}`, tabindex: '0', 'aria-selected': String(i === selected),
       onclick: () => { selected = selected === i ? null : i; render(); },
       onkeydown: (e) => { if (e.key === 'Enter' || e.key === ' ') { e.preventDefault(); e.stopPropagation(); selected = selected === i ? null : i; render(); } },
